@@ -1,0 +1,213 @@
+"""The clip library: an HDF5 file in dm_control's mocap layout, plus our metadata.
+
+Layout per clip (what ``dm_control.locomotion.mocap.loader.HDF5TrajectoryLoader`` reads)::
+
+    <clip>/                     attrs: dt, num_steps, year, month, day, npmp_* (our metadata)
+    <clip>/walkers/walker_0/    attrs: name, model (CMU_2020 = 4), mass, ...
+        <field>  (D, T)         for each of FEATURE_FIELDS
+        scaling/, markers/      empty groups
+    <clip>/props/               empty group
+
+Our metadata (``ClipInfo``) lives in attributes prefixed ``npmp_``, which dm_control's loader
+ignores. Writes never touch an existing file in place: a new file is written beside it and
+renamed over it, so an interrupted or failed write leaves the old library byte-identical.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import tempfile
+import threading
+from collections.abc import Iterable
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from npmp_studio.clips.features import FEATURE_FIELDS, compute_features
+from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory, RetargetReport
+from npmp_studio.errors import LibraryError
+from npmp_studio.humanoid import Humanoid, load_humanoid
+
+CMU_2020_MODEL_ID = 4
+"""``mocap_pb2.Walker.Model.CMU_2020``."""
+_META_PREFIX = "npmp_"
+_INFO_FIELDS = ("source", "format", "description", "category", "split", "parent", "start_frame", "mirrored")
+
+
+def _write_clip(group: h5py.Group, clip: ReferenceTrajectory, body: Humanoid) -> None:
+    features = compute_features(body, clip.qpos, clip.dt_s)
+    today = datetime.date.today()
+    group.attrs["dt"] = float(clip.dt_s)
+    group.attrs["num_steps"] = int(clip.num_frames)
+    group.attrs["year"], group.attrs["month"], group.attrs["day"] = today.year, today.month, today.day
+    for key in _INFO_FIELDS:
+        group.attrs[_META_PREFIX + key] = getattr(clip.info, key)
+    if clip.info.report is not None:
+        group.attrs[_META_PREFIX + "report"] = json.dumps(clip.info.report.as_dict())
+    walker = group.create_group("walkers/walker_0")
+    walker.attrs["name"] = np.bytes_("CMU_2020")
+    walker.attrs["model"] = CMU_2020_MODEL_ID
+    walker.attrs["mass"] = body.mass_kg
+    walker.create_group("scaling")
+    walker.create_group("markers")
+    group.create_group("props")
+    for key in FEATURE_FIELDS:
+        values = features[key].reshape(clip.num_frames, -1).T  # (D, T) as dm_control stores it
+        # float32 + gzip keeps the shipped library a few MB; dm_control's loader reads any dtype.
+        walker.create_dataset(key, data=values.astype(np.float32), compression="gzip", shuffle=True)
+
+
+def _read_info(name: str, group: h5py.Group) -> ClipInfo:
+    attrs = group.attrs
+
+    def text(key: str, default: str = "") -> str:
+        value = attrs.get(_META_PREFIX + key, default)
+        return value.decode() if isinstance(value, bytes) else str(value)
+
+    report = None
+    if _META_PREFIX + "report" in attrs:
+        report = RetargetReport(**json.loads(text("report")))
+    return ClipInfo(
+        name=name,
+        source=text("source", name),
+        format=text("format", "hdf5"),
+        description=text("description"),
+        category=text("category", "other"),
+        split=text("split", "train"),
+        parent=text("parent"),
+        start_frame=int(attrs.get(_META_PREFIX + "start_frame", 0)),
+        mirrored=bool(attrs.get(_META_PREFIX + "mirrored", False)),
+        report=report,
+    )
+
+
+def _read_qpos(path: Path, group: h5py.Group, body: Humanoid) -> np.ndarray:
+    try:
+        walker = group["walkers/walker_0"]
+        position = np.asarray(walker["position"]).T
+        quaternion = np.asarray(walker["quaternion"]).T
+        joints = np.asarray(walker["joints"]).T
+    except KeyError as missing:
+        raise LibraryError(f"{path}: clip {group.name} lacks {missing} (not dm_control's mocap layout)") from None
+    if joints.shape[1] != body.num_joints:
+        raise LibraryError(
+            f"{path}: clip {group.name} has {joints.shape[1]} joints, the CMU humanoid has {body.num_joints}"
+        )
+    qpos = np.concatenate([position, quaternion, joints], axis=1)
+    if not np.all(np.isfinite(qpos)):
+        raise LibraryError(f"{path}: clip {group.name} holds NaN or inf values")
+    return qpos
+
+
+class ClipLibrary:
+    """Read access to a library file, with a thread-safe cache of loaded clips.
+
+    Usage::
+
+        library = ClipLibrary("assets/library.h5")
+        for info in library.infos(): ...
+        clip = library.load("CMU_002_01")      # ReferenceTrajectory
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise LibraryError(f"{self.path}: no such library file")
+        self._lock = threading.Lock()
+        self._cache: dict[str, ReferenceTrajectory] = {}
+        try:
+            with h5py.File(self.path, "r") as f:
+                self._infos = [_read_info(name, f[name]) for name in sorted(f.keys())]
+        except OSError as error:
+            raise LibraryError(f"{self.path}: not a readable HDF5 file ({error})") from None
+
+    def names(self) -> list[str]:
+        return [info.name for info in self._infos]
+
+    def infos(self) -> list[ClipInfo]:
+        return list(self._infos)
+
+    def info(self, name: str) -> ClipInfo:
+        for info in self._infos:
+            if info.name == name:
+                return info
+        raise KeyError(f"{self.path}: no clip named {name!r}")
+
+    def load(self, name: str) -> ReferenceTrajectory:
+        with self._lock:
+            if name not in self._cache:
+                info = self.info(name)
+                with h5py.File(self.path, "r") as f:
+                    group = f[name]
+                    qpos = _read_qpos(self.path, group, load_humanoid())
+                    dt_s = float(group.attrs["dt"])
+                self._cache[name] = ReferenceTrajectory(qpos=qpos, info=info, dt_s=dt_s)
+            return self._cache[name]
+
+    def load_all(self) -> list[ReferenceTrajectory]:
+        return [self.load(name) for name in self.names()]
+
+
+def read_foreign_hdf5(path: str | Path) -> list[ReferenceTrajectory]:
+    """Clips of any file in dm_control's CMU mocap layout (e.g. its ``cmu_2020`` library).
+
+    Only the 2020 walker's 56 joints are accepted; its metadata becomes ``format="hdf5"``.
+    """
+    path = Path(path)
+    body = load_humanoid()
+    clips = []
+    try:
+        with h5py.File(path, "r") as f:
+            for name in sorted(f.keys()):
+                group = f[name]
+                if "walkers" not in group:
+                    continue
+                info = _read_info(name, group)
+                if _META_PREFIX + "source" not in group.attrs:
+                    info = ClipInfo(name=name, source=path.name, format="hdf5")
+                qpos = _read_qpos(path, group, body)
+                clips.append(ReferenceTrajectory(qpos=qpos, info=info, dt_s=float(group.attrs["dt"])))
+    except OSError as error:
+        raise LibraryError(f"{path}: not a readable HDF5 file ({error})") from None
+    if not clips:
+        raise LibraryError(f"{path}: holds no clips in dm_control's mocap layout")
+    return clips
+
+
+def write_library(
+    path: str | Path, clips: Iterable[ReferenceTrajectory], *, append: bool = True
+) -> list[str]:
+    """Write ``clips`` into the library at ``path`` atomically; returns the names written.
+
+    With ``append`` the existing clips are kept (a clip with the same name is replaced).
+    The new file is complete before it replaces the old one.
+    """
+    path = Path(path)
+    body = load_humanoid()
+    clips = list(clips)
+    names = [clip.name for clip in clips]
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate clip names in one write: {sorted({n for n in names if names.count(n) > 1})}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        with h5py.File(temp_name, "w") as out:
+            if append and path.exists():
+                try:
+                    with h5py.File(path, "r") as old:
+                        for name in old.keys():
+                            if name not in names:
+                                old.copy(old[name], out, name=name)
+                except OSError as error:
+                    raise LibraryError(f"{path}: existing library is not readable HDF5 ({error})") from None
+            for clip in clips:
+                _write_clip(out.create_group(clip.name), clip, body)
+        os.replace(temp_name, path)
+    except BaseException:
+        Path(temp_name).unlink(missing_ok=True)
+        raise
+    return names

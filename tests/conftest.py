@@ -1,0 +1,34 @@
+"""Shared fixtures: real files from ../shared/data and a small library built from them once."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+AMC_WALK = DATA / "amc" / "walk_1.amc"
+BVH_DIR = DATA / "cmu_bvh_iclone"
+DEEPMIMIC_DIR = DATA / "deepmimic"
+SMALL_FILES = (BVH_DIR / "002_03.bvh", DEEPMIMIC_DIR / "humanoid3d_walk.txt", AMC_WALK)
+
+
+def require_data() -> None:
+    if not DATA.is_dir():
+        pytest.skip(f"shared data folder {DATA} is not present")
+
+
+@pytest.fixture(scope="session")
+def small_library(tmp_path_factory) -> Path:
+    """A library of three short real clips (one per keypoint/angle importer)."""
+    require_data()
+    from npmp_studio.facade import Studio
+
+    path = tmp_path_factory.mktemp("lib") / "small.h5"
+    result = Studio(path).import_files(list(SMALL_FILES), progress=False)
+    assert not result.errors, result.errors
+    return path

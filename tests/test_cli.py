@@ -1,0 +1,81 @@
+"""``npmp-studio import``: reports, exit status, and a library that is never half-written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import BVH_DIR, DEEPMIMIC_DIR, require_data
+from npmp_studio.cli import main
+
+
+@pytest.fixture(autouse=True)
+def _data():
+    require_data()
+
+
+def _bad_files(tmp_path):
+    truncated = tmp_path / "truncated.bvh"
+    lines = (BVH_DIR / "002_03.bvh").read_text().splitlines()
+    truncated.write_text("\n".join(lines[: len(lines) - 20]))
+    wrong_bones = tmp_path / "wrong_bones.bvh"
+    wrong_bones.write_text((BVH_DIR / "002_03.bvh").read_text().replace("CC_Base_", "Bone_").replace("Thigh", "Xa"))
+    nan = tmp_path / "nan.txt"
+    nan.write_text((DEEPMIMIC_DIR / "humanoid3d_walk.txt").read_text().replace("0.8475320000", "NaN", 1))
+    empty = tmp_path / "empty.bvh"
+    empty.write_text("")
+    return [truncated, wrong_bones, nan, empty, tmp_path / "missing.bvh"]
+
+
+def test_bad_files_are_reported_and_the_library_is_left_byte_identical(tmp_path, small_library):
+    library = tmp_path / "lib.h5"
+    library.write_bytes(small_library.read_bytes())
+    before = library.read_bytes()
+    report = tmp_path / "report.json"
+    status = main(["import", *map(str, _bad_files(tmp_path)), "--out", str(library), "--report", str(report)])
+    assert status != 0
+    assert library.read_bytes() == before
+    errors = json.loads(report.read_text())["errors"]
+    assert len(errors) == 5
+    by_file = {e["file"].split("/")[-1]: e["error"] for e in errors}
+    assert "truncated.bvh" in by_file["truncated.bvh"] and "rows" in by_file["truncated.bvh"]
+    assert "CC_Base" not in by_file["wrong_bones.bvh"] and "Bone_" in by_file["wrong_bones.bvh"]
+    assert "NaN" in by_file["nan.txt"] or "nan" in by_file["nan.txt"].lower()
+    assert "empty" in by_file["empty.bvh"]
+    assert "no such file" in by_file["missing.bvh"]
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_good_and_bad_files_together(tmp_path):
+    library = tmp_path / "lib.h5"
+    report = tmp_path / "report.json"
+    good = DEEPMIMIC_DIR / "humanoid3d_jog.txt"
+    status = main(["import", str(good), str(tmp_path / "missing.bvh"), "--out", str(library), "--report", str(report)])
+    assert status == 1
+    payload = json.loads(report.read_text())
+    [record] = payload["clips"]
+    for key in ("name", "source", "format", "frames", "duration_s", "mean_keypoint_error_cm", "max_keypoint_error_cm",
+                "max_foot_penetration_cm", "foot_skate_cm_per_s", "clamped_frames"):
+        assert key in record
+    assert record["name"] == "deepmimic_jog" and record["format"] == "deepmimic"
+    # Appending keeps what is there.
+    assert main(["import", str(DEEPMIMIC_DIR / "humanoid3d_run.txt"), "--out", str(library)]) == 0
+    from npmp_studio.clips.library import ClipLibrary
+
+    assert ClipLibrary(library).names() == ["deepmimic_jog", "deepmimic_run"]
+
+
+def test_every_subcommand_has_help():
+    for command in ([], ["import"], ["build-library"], ["app"]):
+        out = subprocess.run([sys.executable, "-m", "npmp_studio.cli", *command, "--help"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert "usage" in out.stdout.lower()
+
+
+def test_bad_cli_arguments_fail_clearly():
+    out = subprocess.run([sys.executable, "-m", "npmp_studio.cli", "import", "--no-such-flag"], capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "no-such-flag" in (out.stdout + out.stderr)
