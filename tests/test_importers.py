@@ -129,7 +129,8 @@ def test_splits_are_deterministic_stratified_and_keep_snippets_together():
     held_jumps = {c.info.source for c in first if c.info.split == "held_out" and c.info.category == "jump"}
     assert len(held_walks) == 2 and len(held_jumps) == 1
     for c in first:  # both snippets of a source share its split
-        assert c.info.split == split_of[c.name.split("_s")[0] + "_s0"] or c.info.category == "jump"
+        if c.info.category == "walk":
+            assert c.info.split == split_of[c.name.split("_s")[0] + "_s0"]
 
 
 def test_categories_from_descriptions():

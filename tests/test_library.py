@@ -97,3 +97,22 @@ def test_features_are_stored_as_dm_control_expects(small_library):
         assert walker["body_positions"].shape == (3 * 31, num_steps)
         assert walker["appendages"].shape == (15, num_steps)
         assert int(walker.attrs["model"]) == 4  # CMU_2020
+
+
+def test_importing_a_dm_control_hdf5_file(small_library, tmp_path):
+    from npmp_studio.clips.importers import import_file
+
+    clips = import_file(small_library)
+    assert {c.name for c in clips} == set(ClipLibrary(small_library).names())
+    assert all(c.info.report is not None for c in clips)
+
+
+def test_a_2019_walker_file_is_refused_with_a_reason():
+    import dm_control.locomotion.mocap as mocap_package
+    from pathlib import Path
+
+    from npmp_studio.errors import LibraryError
+
+    old_file = Path(mocap_package.__file__).parent / "test_trajectories.h5"  # CMU_2019 walker
+    with pytest.raises(LibraryError, match="test_trajectories.h5.*CMU_2020"):
+        read_foreign_hdf5(old_file)

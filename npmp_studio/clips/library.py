@@ -34,6 +34,8 @@ from npmp_studio.humanoid import Humanoid, load_humanoid
 CMU_2020_MODEL_ID = 4
 """``mocap_pb2.Walker.Model.CMU_2020``."""
 _META_PREFIX = "npmp_"
+STORED_DECIMALS = 6
+"""Feature values are stored rounded to 1e-6 (metres, radians, unit quaternions)."""
 _INFO_FIELDS = ("source", "format", "description", "category", "split", "parent", "start_frame", "mirrored")
 
 
@@ -56,8 +58,11 @@ def _write_clip(group: h5py.Group, clip: ReferenceTrajectory, body: Humanoid) ->
     group.create_group("props")
     for key in FEATURE_FIELDS:
         values = features[key].reshape(clip.num_frames, -1).T  # (D, T) as dm_control stores it
-        # float32 + gzip keeps the shipped library a few MB; dm_control's loader reads any dtype.
-        walker.create_dataset(key, data=values.astype(np.float32), compression="gzip", shuffle=True)
+        # Stored to 1e-6 (scale-offset filter) and gzipped: the shipped library stays a few MB,
+        # and dm_control's loader reads it like any float array.
+        walker.create_dataset(
+            key, data=values, dtype=np.float32, scaleoffset=STORED_DECIMALS, compression="gzip", shuffle=True
+        )
 
 
 def _read_info(name: str, group: h5py.Group) -> ClipInfo:
@@ -165,6 +170,12 @@ def read_foreign_hdf5(path: str | Path) -> list[ReferenceTrajectory]:
                 group = f[name]
                 if "walkers" not in group:
                     continue
+                model_id = int(group["walkers/walker_0"].attrs.get("model", CMU_2020_MODEL_ID))
+                if model_id != CMU_2020_MODEL_ID:
+                    raise LibraryError(
+                        f"{path}: clip {name} is for walker model id {model_id}, not CMU_2020 ({CMU_2020_MODEL_ID}); "
+                        "only the 2020 CMU humanoid is supported"
+                    )
                 info = _read_info(name, group)
                 if _META_PREFIX + "source" not in group.attrs:
                     info = ClipInfo(name=name, source=path.name, format="hdf5")

@@ -33,13 +33,11 @@ class RetargetConfig:
     """Keep joints this far inside their ranges: references at the limits are hard to track."""
     posture_cost: float = 0.01
     spine_posture_factor: float = 10.0
-    """Extra posture pull on spine, neck and clavicles, which the keypoints barely constrain."""
+    """Extra posture pull on spine, neck and clavicles, which the keypoints barely constrain.
+    It costs keypoint error (1.98 cm mean with 1, 2.06 cm with 10 on six test clips) but keeps
+    the spine off its limits, where the servos cannot hold it (experts notes)."""
     foot_cost: float = 3.0
     """Position cost of ankles and toes relative to the other keypoints (1.0)."""
-    trunk_cost: float = 0.1
-    """Position cost of ``chest`` and ``neck``: rigs disagree most on where these joints sit
-    along the spine, so they only hint at its bend (on 007_03 weight 1 gave 6.1 cm mean error,
-    dropping them 1.2 cm)."""
     first_frame_iterations: int = 200
     iterations_per_frame: int = 12
     ik_step_s: float = 0.25
@@ -89,12 +87,11 @@ def _pelvis_frame(keypoints: np.ndarray, index: dict[str, int]) -> tuple[np.ndar
     """Hip midpoint ``(T, 3)`` and pelvis axes ``(T, 3, 3)`` (columns: left, forward, up)."""
     left_hip, right_hip = keypoints[:, index["left_hip"]], keypoints[:, index["right_hip"]]
     middle = 0.5 * (left_hip + right_hip)
-    upper = next(n for n in ("chest", "neck", "head") if n in index) if any(
-        n in index for n in ("chest", "neck", "head")) else None
+    upper = next((n for n in ("chest", "neck", "head") if n in index), None)
     left = _unit(left_hip - right_hip)
     up_hint = _unit(keypoints[:, index[upper]] - middle) if upper else np.array([0.0, 0.0, 1.0])
-    forward = _unit(np.cross(up_hint, left))
-    up = np.cross(left, forward)
+    forward = _unit(np.cross(left, up_hint))
+    up = np.cross(forward, left)
     return middle, np.stack([left, forward, up], axis=-1)
 
 
@@ -146,11 +143,7 @@ class KeypointIK:
         self.configuration = mink.Configuration(body.model)
         self.tasks = []
         for name in names:
-            cost = 1.0
-            if name.endswith(("ankle", "toe")):
-                cost = config.foot_cost
-            elif name in ("chest", "neck"):
-                cost = config.trunk_cost
+            cost = config.foot_cost if name.endswith(("ankle", "toe")) else 1.0
             self.tasks.append(
                 mink.FrameTask(f"walker/{KEYPOINT_BODY[name]}", "body", position_cost=cost, orientation_cost=0.0)
             )
