@@ -17,7 +17,8 @@ import numpy as np
 
 from npmp_studio.clips.grounding import GroundingConfig, ground
 from npmp_studio.clips.keypoints import KEYPOINT_BODY, KEYPOINT_NAMES
-from npmp_studio.clips.retarget import _leg_length, build_report, humanoid_keypoint_positions, rescale_to_humanoid
+from npmp_studio.clips.report import measure
+from npmp_studio.clips.retarget import _leg_length, humanoid_keypoint_positions, keypoint_errors_cm, rescale_to_humanoid
 from npmp_studio.clips.trajectory import RetargetReport
 from npmp_studio.errors import MalformedFileError
 from npmp_studio.humanoid import CONTROL_DT_S, load_humanoid
@@ -62,8 +63,8 @@ def _validate_text(path: Path) -> None:
 
 def read_amc(
     path: str | Path, *, dt_s: float = CONTROL_DT_S, grounding: GroundingConfig = GroundingConfig()
-) -> tuple[np.ndarray, RetargetReport]:
-    """The 2020 walker's ``qpos (T, 63)`` at ``dt_s`` and its report."""
+) -> tuple[np.ndarray, RetargetReport, np.ndarray]:
+    """The 2020 walker's ``qpos (T, 63)`` at ``dt_s``, its report and keypoint errors ``(T, K)`` cm."""
     from dm_control.suite.utils import parse_amc
 
     path = Path(path)
@@ -93,7 +94,6 @@ def read_amc(
         qpos[:, body.joint_qpos_adr[k]] = suite_qpos[:, suite_model.jnt_qposadr[suite_joint]]
     joints = qpos[:, body.joint_qpos_adr]
     low, high = body.joint_range_rad[:, 0], body.joint_range_rad[:, 1]
-    clamped = int(np.any((joints < low) | (joints > high), axis=1).sum())
     qpos[:, body.joint_qpos_adr] = np.clip(joints, low, high)
 
     qpos, offset = ground(body, qpos, every_frame=False, config=grounding)
@@ -101,8 +101,12 @@ def read_amc(
     targets, _ = rescale_to_humanoid(body, suite_keypoints, names)
     targets[..., 2] += offset[:, None]
     notes = {"units": "amc", "pelvis_path_scale": round(float(scale), 4), "height_offset_cm_mean": round(100 * float(offset.mean()), 3)}
-    report = build_report(body, qpos, targets, names, dt_s=dt_s, clamped_frames=clamped, notes=notes, grounding=grounding)
-    return qpos, report
+    notes["joint_frames_clipped_to_range"] = int(((joints < low) | (joints > high)).sum())
+    errors = keypoint_errors_cm(body, qpos, targets, names)
+    # No IK margin here: the copied angles are only clipped to the ranges, so "clamped" counts
+    # frames with a joint at a limit itself.
+    report = measure(body, qpos, dt_s, keypoint_error_cm=errors, limit_margin_rad=0.0, notes=notes, grounding=grounding)
+    return qpos, report, errors
 
 
 def _suite_standing(model: mujoco.MjModel) -> np.ndarray:

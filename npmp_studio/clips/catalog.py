@@ -10,8 +10,11 @@ import re
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from npmp_studio.clips.mirror import mirror_qpos
-from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.clips.report import measure
+from npmp_studio.clips.trajectory import ReferenceTrajectory, RetargetReport
 from npmp_studio.humanoid import load_humanoid
 
 # Ordered: the first keyword found in a description (or DeepMimic clip name) wins.
@@ -68,11 +71,28 @@ def cut_snippets(clip: ReferenceTrajectory) -> list[ReferenceTrajectory]:
     snippets = []
     for k in range(count):
         start, stop = bounds[k], bounds[k + 1]
+        qpos = clip.qpos[start:stop].copy()
+        errors = None if clip.keypoint_error_cm is None else clip.keypoint_error_cm[start:stop]
         info = dataclasses.replace(
-            clip.info, name=f"{clip.name}_s{k}", parent=clip.name, start_frame=clip.info.start_frame + start
+            clip.info,
+            name=f"{clip.name}_s{k}",
+            parent=clip.name,
+            start_frame=clip.info.start_frame + start,
+            report=_snippet_report(clip, qpos, errors),
         )
-        snippets.append(ReferenceTrajectory(qpos=clip.qpos[start:stop].copy(), info=info, dt_s=clip.dt_s))
+        snippets.append(ReferenceTrajectory(qpos=qpos, info=info, dt_s=clip.dt_s, keypoint_error_cm=errors))
     return snippets
+
+
+def _snippet_report(clip: ReferenceTrajectory, qpos: np.ndarray, errors: np.ndarray | None) -> RetargetReport | None:
+    """The parent's report measured again on the snippet's own frames."""
+    if clip.info.report is None:
+        return None
+    notes = clip.info.report.notes
+    return measure(
+        load_humanoid(), qpos, clip.dt_s, keypoint_error_cm=errors,
+        limit_margin_rad=float(notes.get("limit_margin_rad", 0.0)), notes=notes,
+    )
 
 
 def mirrored_copy(clip: ReferenceTrajectory) -> ReferenceTrajectory:
@@ -89,16 +109,24 @@ def assign_splits(clips: list[ReferenceTrajectory], fraction: float = HELD_OUT_F
     """Deterministic, category-stratified split by source clip.
 
     Snippets and mirrors of one source clip share its split, so nothing held out leaks into
-    training. In each category, ``round(fraction * n)`` source clips (ordered by a hash of their
-    name) are held out.
+    training. ``round(fraction * sources)`` source clips are held out in all, shared among the
+    categories in proportion to their size (largest remainder); within a category the clips
+    are taken in the order of a hash of their name.
     """
-    by_category: dict[str, set[str]] = defaultdict(set)
+    by_category: dict[str, list[str]] = defaultdict(list)
     for clip in clips:
-        by_category[clip.info.category].add(_source_key(clip))
+        key = _source_key(clip)
+        if key not in by_category[clip.info.category]:
+            by_category[clip.info.category].append(key)
+    total = sum(len(keys) for keys in by_category.values())
+    quotas = {category: fraction * len(keys) for category, keys in by_category.items()}
+    counts = {category: int(quota) for category, quota in quotas.items()}
+    remaining = int(round(fraction * total)) - sum(counts.values())
+    for category in sorted(quotas, key=lambda c: (-(quotas[c] - counts[c]), c))[: max(remaining, 0)]:
+        counts[category] += 1
     held_out: set[str] = set()
-    for keys in by_category.values():
-        ranked = sorted(keys, key=_stable_rank)
-        held_out.update(ranked[: int(round(fraction * len(ranked)))])
+    for category, keys in by_category.items():
+        held_out.update(sorted(keys, key=_stable_rank)[: counts[category]])
     return [clip.with_info(split="held_out" if _source_key(clip) in held_out else "train") for clip in clips]
 
 

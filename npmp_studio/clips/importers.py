@@ -11,7 +11,8 @@ from npmp_studio.clips.bvh import looks_like_bvh, read_bvh
 from npmp_studio.clips.catalog import categorise, cmu_trial_of
 from npmp_studio.clips.deepmimic import looks_like_deepmimic, read_deepmimic
 from npmp_studio.clips.library import read_foreign_hdf5
-from npmp_studio.clips.retarget import RetargetConfig, build_report, count_clamped_frames, retarget
+from npmp_studio.clips.report import measure
+from npmp_studio.clips.retarget import RetargetConfig, retarget
 from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
 from npmp_studio.errors import ClipImportError, MalformedFileError, UnknownFormatError
 from npmp_studio.humanoid import load_humanoid
@@ -66,29 +67,27 @@ def import_file(path: str | Path, options: ImportOptions = ImportOptions()) -> l
     if fmt == "hdf5":
         return [_with_foot_report(clip, options) for clip in read_foreign_hdf5(path)]
     if fmt == "amc":
-        qpos, report = read_amc(path, dt_s=options.retarget.dt_s, grounding=options.retarget.grounding)
+        qpos, report, errors = read_amc(path, dt_s=options.retarget.dt_s, grounding=options.retarget.grounding)
         name = path.stem
     else:
         if fmt == "bvh":
             source = read_bvh(path, mapping=options.bone_map)
         else:
             source = read_deepmimic(path)
-        qpos, report = retarget(source, options.retarget)
+        qpos, report, errors = retarget(source, options.retarget)
         name = source.name
     prefix = {"amc": "amc", "bvh": "cmu", "deepmimic": "deepmimic"}[fmt]
     clip_name = f"{prefix}_{name}"
-    return [ReferenceTrajectory(qpos=qpos, info=_info(path, clip_name, fmt, report, options), dt_s=options.retarget.dt_s)]
+    info = _info(path, clip_name, fmt, report, options)
+    return [ReferenceTrajectory(qpos=qpos, info=info, dt_s=options.retarget.dt_s, keypoint_error_cm=errors)]
 
 
 def _with_foot_report(clip: ReferenceTrajectory, options: ImportOptions) -> ReferenceTrajectory:
     """Clips from another library carry no source keypoints: report feet and limits only."""
     if clip.info.report is not None:
         return clip
-    body = load_humanoid()
-    margin = 0.0  # foreign clips were not retargeted with our margin
-    clamped = count_clamped_frames(body, clip.qpos, margin, options.retarget.limit_tolerance_rad)
-    report = build_report(
-        body, clip.qpos, None, (), dt_s=clip.dt_s, clamped_frames=clamped,
+    report = measure(
+        load_humanoid(), clip.qpos, clip.dt_s, keypoint_error_cm=None, limit_margin_rad=0.0,
         notes={"keypoint_error": "not applicable: no source keypoints"}, grounding=options.retarget.grounding,
     )
     return clip.with_info(report=report)

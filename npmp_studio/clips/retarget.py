@@ -15,7 +15,8 @@ import mujoco
 import numpy as np
 
 from npmp_studio.clips.features import body_positions
-from npmp_studio.clips.grounding import GroundingConfig, foot_metrics, ground
+from npmp_studio.clips.grounding import GroundingConfig, ground
+from npmp_studio.clips.report import measure
 from npmp_studio.clips.keypoints import KEYPOINT_BODY, KEYPOINT_PARENT
 from npmp_studio.clips.source import SourceMotion
 from npmp_studio.clips.trajectory import RetargetReport
@@ -43,7 +44,6 @@ class RetargetConfig:
     ik_step_s: float = 0.25
     damping: float = 1e-3
     rescale_bones: bool = True
-    limit_tolerance_rad: float = 1e-3
     grounding: GroundingConfig = GroundingConfig()
 
 
@@ -201,62 +201,16 @@ def _initial_pose(body: Humanoid, targets: np.ndarray, names: tuple[str, ...]) -
     return qpos
 
 
-def count_clamped_frames(body: Humanoid, qpos: np.ndarray, margin_rad: float, tolerance_rad: float) -> int:
-    """Frames in which the keypoints pushed some joint onto its (margin-reduced) limit.
-
-    Joints whose rest angle (0) is itself a limit (clavicles, fingers, thumbs, wrists) rest
-    there by design and are not counted.
-    """
-    joints = qpos[:, body.joint_qpos_adr]
-    low = body.joint_range_rad[:, 0] + margin_rad + tolerance_rad
-    high = body.joint_range_rad[:, 1] - margin_rad - tolerance_rad
-    counted = (low < 0.0) & (0.0 < high)
-    at_limit = ((joints <= low) | (joints >= high)) & counted[None, :]
-    return int(np.any(at_limit, axis=1).sum())
+def keypoint_errors_cm(body: Humanoid, qpos: np.ndarray, targets: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """(T, K) distance between the humanoid's keypoints and ``targets (T, K, 3)``, in cm."""
+    return 100.0 * np.linalg.norm(humanoid_keypoint_positions(body, qpos, names) - targets, axis=-1)
 
 
-def most_clamped_joints(body: Humanoid, qpos: np.ndarray, margin_rad: float, tolerance_rad: float, top: int = 3) -> dict[str, float]:
-    """The joints most often at their limit, with the share of frames (for the report)."""
-    joints = qpos[:, body.joint_qpos_adr]
-    low = body.joint_range_rad[:, 0] + margin_rad + tolerance_rad
-    high = body.joint_range_rad[:, 1] - margin_rad - tolerance_rad
-    counted = (low < 0.0) & (0.0 < high)
-    share = (((joints <= low) | (joints >= high)) & counted[None, :]).mean(axis=0)
-    order = np.argsort(-share)[:top]
-    return {body.joint_names[k]: round(float(share[k]), 3) for k in order if share[k] > 0}
-
-
-def build_report(
-    body: Humanoid,
-    qpos: np.ndarray,
-    targets: np.ndarray | None,
-    names: tuple[str, ...],
-    *,
-    dt_s: float,
-    clamped_frames: int,
-    notes: dict,
-    grounding: GroundingConfig = GroundingConfig(),
-) -> RetargetReport:
-    """Keypoint error against ``targets (T, K, 3)`` (when given) and the foot metrics."""
-    if targets is not None:
-        achieved = humanoid_keypoint_positions(body, qpos, names)
-        error_cm = 100.0 * np.linalg.norm(achieved - targets, axis=-1)
-        mean_error, max_error = float(error_cm.mean()), float(error_cm.max())
-    else:
-        mean_error = max_error = 0.0
-    feet = foot_metrics(body, qpos, dt_s, grounding)
-    return RetargetReport(
-        mean_keypoint_error_cm=round(mean_error, 3),
-        max_keypoint_error_cm=round(max_error, 3),
-        max_foot_penetration_cm=round(feet.max_penetration_cm, 3),
-        foot_skate_cm_per_s=round(feet.skate_cm_per_s, 3),
-        clamped_frames=clamped_frames,
-        notes={**notes, "stance_fraction": round(feet.stance_fraction, 3)},
-    )
-
-
-def retarget(source: SourceMotion, config: RetargetConfig = RetargetConfig()) -> tuple[np.ndarray, RetargetReport]:
-    """Joint-angle reference ``qpos (T, nq)`` at ``config.dt_s`` and its quality report."""
+def retarget(
+    source: SourceMotion, config: RetargetConfig = RetargetConfig()
+) -> tuple[np.ndarray, RetargetReport, np.ndarray]:
+    """Joint-angle reference ``qpos (T, nq)`` at ``config.dt_s``, its report and the per-frame
+    keypoint errors ``(T, K)`` in cm (kept so that snippets can be reported on their own)."""
     body = load_humanoid()
     names = source.keypoint_names
     positions = resample(source.keypoints_m, source.fps, config.dt_s)
@@ -280,10 +234,9 @@ def retarget(source: SourceMotion, config: RetargetConfig = RetargetConfig()) ->
         "height_offset_cm_mean": round(100.0 * float(offset.mean()), 3),
         "grounded_every_frame": bool(source.root_height_lost),
     }
-    clamped = count_clamped_frames(body, qpos, config.limit_margin_rad, config.limit_tolerance_rad)
-    notes["joints_most_at_limit"] = most_clamped_joints(body, qpos, config.limit_margin_rad, config.limit_tolerance_rad)
-    report = build_report(
-        body, qpos, grounded_targets, names, dt_s=config.dt_s, clamped_frames=clamped, notes=notes,
+    errors = keypoint_errors_cm(body, qpos, grounded_targets, names)
+    report = measure(
+        body, qpos, config.dt_s, keypoint_error_cm=errors, limit_margin_rad=config.limit_margin_rad, notes=notes,
         grounding=config.grounding,
     )
-    return qpos, report
+    return qpos, report, errors

@@ -60,6 +60,9 @@ class ReferenceTrajectory:
     qpos: np.ndarray
     info: ClipInfo
     dt_s: float = CONTROL_DT_S
+    keypoint_error_cm: np.ndarray | None = field(default=None, compare=False)
+    """(T, K) per-frame keypoint errors from import (not stored in the library; lets a snippet
+    be reported on its own frames)."""
 
     @property
     def name(self) -> str:
