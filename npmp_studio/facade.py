@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,7 +14,20 @@ from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LIBRARY = REPO_ROOT / "assets" / "library.h5"
-DEFAULT_DATA_DIR = REPO_ROOT.parent / "shared" / "data"
+def find_data_dir() -> Path:
+    """The raw motion data: ``$NPMP_STUDIO_DATA``, else the nearest ``shared/data`` beside the
+    project or one of its parent folders (the layout is ``<workspace>/shared/data``)."""
+    override = os.environ.get("NPMP_STUDIO_DATA")
+    if override:
+        return Path(override)
+    for folder in REPO_ROOT.parents:
+        candidate = folder / "shared" / "data"
+        if candidate.is_dir():
+            return candidate
+    return REPO_ROOT.parent / "shared" / "data"
+
+
+DEFAULT_DATA_DIR = find_data_dir()
 
 
 @dataclass(frozen=True)

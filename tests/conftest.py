@@ -9,8 +9,9 @@ import pytest
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+from npmp_studio.facade import find_data_dir
+
+DATA = find_data_dir()
 AMC_WALK = DATA / "amc" / "walk_1.amc"
 BVH_DIR = DATA / "cmu_bvh_iclone"
 DEEPMIMIC_DIR = DATA / "deepmimic"

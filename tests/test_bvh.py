@@ -12,8 +12,9 @@ from npmp_studio.clips.bvh import looks_like_bvh, parse_bvh, read_bvh
 from npmp_studio.clips.keypoints import REQUIRED_KEYPOINTS
 from npmp_studio.clips.rig_presets import choose_preset, normalize_bone_name
 from npmp_studio.errors import ClipImportError, MalformedFileError, UnmappedRigError
+from npmp_studio.facade import find_data_dir
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = find_data_dir()
 ICLONE = DATA / "cmu_bvh_iclone"
 
 needs_data = pytest.mark.skipif(not ICLONE.is_dir(), reason=f"shared data not found at {ICLONE}")

@@ -12,8 +12,9 @@ import pytest
 from npmp_studio.clips.deepmimic import Y_UP_TO_Z_UP, looks_like_deepmimic, read_deepmimic
 from npmp_studio.clips.keypoints import KEYPOINT_NAMES, REQUIRED_KEYPOINTS
 from npmp_studio.errors import ClipImportError, MalformedFileError
+from npmp_studio.facade import find_data_dir
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "deepmimic"
+DATA = find_data_dir() / "deepmimic"
 WALK = DATA / "humanoid3d_walk.txt"
 CHARACTER = DATA / "humanoid3d_character.txt"
 MOTIONS = sorted(p for p in DATA.glob("humanoid3d_*.txt") if p != CHARACTER)
