@@ -20,7 +20,7 @@ import json
 import os
 import tempfile
 import threading
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import h5py
@@ -101,7 +101,7 @@ def _read_qpos(path: Path, group: h5py.Group, body: Humanoid) -> np.ndarray:
         raise LibraryError(
             f"{path}: clip {group.name} has {joints.shape[1]} joints, the CMU humanoid has {body.num_joints}"
         )
-    qpos = np.concatenate([position, quaternion, joints], axis=1)
+    qpos = np.concatenate([position, quaternion, joints], axis=1).astype(np.float64)
     if not np.all(np.isfinite(qpos)):
         raise LibraryError(f"{path}: clip {group.name} holds NaN or inf values")
     return qpos
@@ -155,6 +155,13 @@ class ClipLibrary:
     def load_all(self) -> list[ReferenceTrajectory]:
         return [self.load(name) for name in self.names()]
 
+    def extras(self, name: str) -> dict[str, np.ndarray]:
+        """Arrays a later stage stored with clip ``name`` (empty when none)."""
+        self.info(name)
+        with h5py.File(self.path, "r") as f:
+            group = f[name].get(EXTRAS_GROUP)
+            return {key: np.asarray(group[key]) for key in group} if group is not None else {}
+
 
 def read_foreign_hdf5(path: str | Path) -> list[ReferenceTrajectory]:
     """Clips of any file in dm_control's CMU mocap layout (e.g. its ``cmu_2020`` library).
@@ -188,12 +195,22 @@ def read_foreign_hdf5(path: str | Path) -> list[ReferenceTrajectory]:
     return clips
 
 
+EXTRAS_GROUP = "npmp"
+"""Per-clip group for later stages' arrays (contact labels, feed-forward controls...), which
+dm_control's loader ignores."""
+
+
 def write_library(
-    path: str | Path, clips: Iterable[ReferenceTrajectory], *, append: bool = True
+    path: str | Path,
+    clips: Iterable[ReferenceTrajectory],
+    *,
+    append: bool = True,
+    extras: Mapping[str, Mapping[str, np.ndarray]] | None = None,
 ) -> list[str]:
     """Write ``clips`` into the library at ``path`` atomically; returns the names written.
 
     With ``append`` the existing clips are kept (a clip with the same name is replaced).
+    ``extras`` maps a clip name to arrays stored under ``<clip>/npmp/<key>``.
     The new file is complete before it replaces the old one.
     """
     path = Path(path)
@@ -216,7 +233,10 @@ def write_library(
                 except OSError as error:
                     raise LibraryError(f"{path}: existing library is not readable HDF5 ({error})") from None
             for clip in clips:
-                _write_clip(out.create_group(clip.name), clip, body)
+                group = out.create_group(clip.name)
+                _write_clip(group, clip, body)
+                for key, values in (extras or {}).get(clip.name, {}).items():
+                    group.create_dataset(f"{EXTRAS_GROUP}/{key}", data=values, compression="gzip", shuffle=True)
         os.replace(temp_name, path)
     except BaseException:
         Path(temp_name).unlink(missing_ok=True)

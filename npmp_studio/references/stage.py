@@ -1,0 +1,137 @@
+"""The references stage over a whole library: label, repair, measure, feed-forward, write.
+
+Per clip the work is deterministic and cached (``<work_dir>/<clip>.npz``, written atomically),
+so a killed run resumes where it stopped; the output library is written once, at the end,
+atomically. Its clips carry the repaired ``qpos`` in dm_control's layout plus, under
+``<clip>/npmp/``: ``contacts (T, 6)`` stance labels, ``ctrl (T, 56)`` and ``act0 (56,)`` of the
+feed-forward nominal; the before/after report is in the clip's retarget report notes under
+``"references"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from npmp_studio.clips.features import body_positions
+from npmp_studio.clips.keypoints import KEYPOINT_BODY
+from npmp_studio.clips.library import ClipLibrary, write_library
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.humanoid import Humanoid, load_humanoid
+from npmp_studio.references.contacts import ContactConfig, contact_quality, label_contacts, track_parts
+from npmp_studio.references.dynamics import inverse_dynamics
+from npmp_studio.references.feedforward import feedforward
+from npmp_studio.references.repair import RepairConfig, flight_acceleration_error, repair
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    contacts: ContactConfig = ContactConfig()
+    repair: RepairConfig = RepairConfig()
+
+    def digest(self) -> str:
+        return hashlib.sha1(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+
+
+@dataclass
+class ClipResult:
+    qpos: np.ndarray
+    contacts: np.ndarray
+    ctrl: np.ndarray
+    act0: np.ndarray
+    report: dict = field(default_factory=dict)
+
+
+def _measure(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> dict:
+    tracks = track_parts(body, qpos, dt_s)
+    quality = contact_quality(tracks, labels)
+    return {
+        **inverse_dynamics(body, qpos, dt_s, labels).summary(),
+        "flight_com_acceleration_error_m_s2": round(flight_acceleration_error(body, qpos, labels, dt_s), 2),
+        "stance_slide_share": round(quality.slide_share, 3),
+        "stance_float_share": round(quality.float_share, 3),
+    }
+
+
+def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceConfig()) -> ClipResult:
+    """Everything the stage does to one clip."""
+    body = load_humanoid()
+    labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
+    repaired = repair(body, clip.qpos, labels, clip.dt_s, config.repair)
+    dynamics = inverse_dynamics(body, repaired, clip.dt_s, labels)
+    nominal = feedforward(body, repaired, dynamics.joint_torque_nm)
+    keypoint_ids = body.body_ids(list(KEYPOINT_BODY.values()))
+    moved_cm = 100 * np.linalg.norm(
+        body_positions(body, repaired, keypoint_ids) - body_positions(body, clip.qpos, keypoint_ids), axis=-1
+    )
+    mocap_error = clip.info.report.mean_keypoint_error_cm if clip.info.report else None
+    report = {
+        "before": _measure(body, clip.qpos, labels, clip.dt_s),
+        "after": {**_measure(body, repaired, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
+        "keypoint_displacement_cm_mean": round(float(moved_cm.mean()), 3),
+        "keypoint_error_vs_mocap_cm_before": mocap_error,
+        "keypoint_error_vs_mocap_cm_after_bound": None if mocap_error is None else round(mocap_error + float(moved_cm.mean()), 3),
+        "flight_frames": int((~labels.any(axis=1)).sum()),
+        "time_scale": 1.0,
+    }
+    return ClipResult(qpos=repaired, contacts=labels, ctrl=nominal.ctrl, act0=nominal.act0, report=report)
+
+
+def _save(path: Path, result: ClipResult, digest: str) -> None:
+    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    with open(temp, "wb") as f:
+        np.savez(f, qpos=result.qpos, contacts=result.contacts, ctrl=result.ctrl, act0=result.act0,
+                 report=json.dumps(result.report), digest=digest)
+    os.replace(temp, path)
+
+
+def _load(path: Path, digest: str) -> ClipResult | None:
+    if not path.is_file():
+        return None
+    with np.load(path) as data:
+        if str(data["digest"]) != digest:
+            return None
+        return ClipResult(qpos=data["qpos"], contacts=data["contacts"], ctrl=data["ctrl"], act0=data["act0"],
+                          report=json.loads(str(data["report"])))
+
+
+def build_references(
+    library_path: str | Path,
+    out_path: str | Path,
+    *,
+    work_dir: str | Path,
+    config: ReferenceConfig = ReferenceConfig(),
+    names: list[str] | None = None,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """Run the stage on every clip (or ``names``); returns ``{clip: report}``."""
+    library = ClipLibrary(library_path)
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    digest = config.digest()
+    clips, extras, reports = [], {}, {}
+    for name in tqdm(names or library.names(), desc="references", unit="clip", disable=not progress):
+        clip = library.load(name)
+        cache = work_dir / f"{name}.npz"
+        result = _load(cache, digest)
+        if result is None:
+            result = process_clip(clip, config)
+            _save(cache, result, digest)
+        report = clip.info.report
+        notes = {**(report.notes if report else {}), "references": result.report}
+        new_report = dataclasses.replace(report, notes=notes) if report else None
+        clips.append(dataclasses.replace(clip, qpos=result.qpos).with_info(report=new_report))
+        extras[name] = {"contacts": result.contacts.astype(np.uint8), "ctrl": result.ctrl.astype(np.float32),
+                        "act0": result.act0.astype(np.float32)}
+        reports[name] = result.report
+    write_library(out_path, clips, append=False, extras=extras)
+    return reports
