@@ -9,7 +9,7 @@ from typing import Annotated
 import tyro
 
 from npmp_studio.errors import NpmpStudioError
-from npmp_studio.facade import DEFAULT_LIBRARY, LibraryBuildConfig, Studio
+from npmp_studio.facade import DEFAULT_LIBRARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, LibraryBuildConfig, Studio
 
 
 def import_clips(
@@ -67,6 +67,35 @@ def build_library(
     return 1 if result.errors else 0
 
 
+def references(
+    library: Path = DEFAULT_LIBRARY,
+    out: Path = DEFAULT_REFERENCES,
+    report: Path = DEFAULT_REFERENCES.with_name("references_report.json"),
+    work_dir: Path = DEFAULT_REFERENCES_WORK,
+    clip: tuple[str, ...] = (),
+    workers: int = 1,
+) -> int:
+    """Make every reference physically consistent: contact labels, stance/flight repair,
+    dynamics-aware optimisation, and the feed-forward nominal for the experts.
+
+    Args:
+        library: Clip library to read (dm_control mocap layout).
+        out: Library of physically consistent references to write (atomically, at the end).
+        report: JSON report, per clip, before and after.
+        work_dir: Per-clip results; a killed run resumes from here.
+        clip: Only these clips (default: all).
+        workers: Worker processes.
+    """
+    from npmp_studio.facade import build_references
+
+    if workers < 1:
+        print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
+        return 2
+    reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None, workers=workers)
+    print(f"wrote {out}: {len(reports)} clips; report in {report}")
+    return 0
+
+
 def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser) on the library.
 
@@ -81,7 +110,7 @@ def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 80
     return 0
 
 
-COMMANDS = {"import": import_clips, "build-library": build_library, "app": app}
+COMMANDS = {"import": import_clips, "build-library": build_library, "references": references, "app": app}
 
 
 def main(argv: list[str] | None = None) -> int:

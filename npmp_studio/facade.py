@@ -14,6 +14,8 @@ from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LIBRARY = REPO_ROOT / "assets" / "library.h5"
+DEFAULT_REFERENCES = REPO_ROOT / "assets" / "references.h5"
+DEFAULT_REFERENCES_WORK = REPO_ROOT / "runs" / "references"
 def find_data_dir() -> Path:
     """The raw motion data: ``$NPMP_STUDIO_DATA``, else the nearest ``shared/data`` beside the
     project or one of its parent folders (the layout is ``<workspace>/shared/data``)."""
@@ -116,6 +118,26 @@ class Studio:
         )
         temporary.replace(config.out)
         return cls(config.out), result
+
+
+def build_references(
+    library: str | Path = DEFAULT_LIBRARY,
+    out: str | Path = DEFAULT_REFERENCES,
+    *,
+    work_dir: str | Path = DEFAULT_REFERENCES_WORK,
+    report: str | Path | None = None,
+    names: list[str] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """The references stage (contacts, repair, dynamics-aware optimisation, feed-forward) over
+    a library; resumable through ``work_dir``; returns ``{clip: report}``."""
+    from npmp_studio.references.stage import build_references as run_stage
+
+    reports = run_stage(library, out, work_dir=work_dir, names=names, workers=workers, progress=progress)
+    if report is not None:
+        write_json_atomic(report, {"clips": reports})
+    return reports
 
 
 def _default_descriptions():

@@ -25,10 +25,12 @@ FRICTION = 1.0
 PYRAMID_EDGES = 4
 CONTACT_SLACK_M = 0.03
 """A sole point of a stance part carries force only if it is this close to the floor."""
-JOINT_EFFORT_WEIGHT = 100.0
-"""Weight (N^2 per squared torque/limit ratio) with which the contact-force fit also keeps the
-joints' torques small: among contact forces that support the root about equally well, it takes
-the one that asks least of the ankles and knees (one unit of torque/limit costs like 10 N)."""
+ROOT_UNIT_N = 20.0
+TORQUE_EXCESS_UNIT = 0.03
+"""The contact-force fit minimises (root residual / 20 N)^2 plus (torque beyond a joint's limit
+/ 3% of that limit)^2: it supports the root, and among the forces that do so about equally well
+it takes those that keep every joint within its actuator's range (as the optimiser does)."""
+FIT_PASSES = 4
 
 
 @dataclass(frozen=True)
@@ -45,14 +47,17 @@ class DynamicsResult:
     """(T, 3) total contact force."""
 
     def summary(self) -> dict[str, float]:
-        over = self.torque_ratio > 1.0
+        """Statistics over the interior frames: a clip's first and last frame have no
+        acceleration of their own (finite differences need both neighbours)."""
+        inner = slice(1, -1) if len(self.residual_force_n) > 2 else slice(None)
+        force, torque, ratio = self.residual_force_n[inner], self.residual_torque_nm[inner], self.torque_ratio[inner]
         return {
-            "residual_force_mean_n": round(float(self.residual_force_n.mean()), 2),
-            "residual_force_p90_n": round(float(np.percentile(self.residual_force_n, 90)), 2),
-            "residual_torque_mean_nm": round(float(self.residual_torque_nm.mean()), 2),
-            "residual_torque_p90_nm": round(float(np.percentile(self.residual_torque_nm, 90)), 2),
-            "frames_over_torque_limit": round(float(over.any(axis=1).mean()), 4),
-            "max_torque_ratio": round(float(self.torque_ratio.max()), 3),
+            "residual_force_mean_n": round(float(force.mean()), 2),
+            "residual_force_p90_n": round(float(np.percentile(force, 90)), 2),
+            "residual_torque_mean_nm": round(float(torque.mean()), 2),
+            "residual_torque_p90_nm": round(float(np.percentile(torque, 90)), 2),
+            "frames_over_torque_limit": round(float((ratio > 1.0).any(axis=1).mean()), 4),
+            "max_torque_ratio": round(float(ratio.max()), 3),
         }
 
 
@@ -91,6 +96,31 @@ def _pyramid(normal: np.ndarray) -> np.ndarray:
 
 
 _EDGES = _pyramid(np.array([0.0, 0.0, 1.0]))
+
+
+def _fit_contact_forces(basis: np.ndarray, needed: np.ndarray, dof_limits: np.ndarray) -> np.ndarray:
+    """Edge magnitudes >= 0: root supported, joint torques kept inside their limits.
+
+    Active set on the torque limits: rows for the joints over their limit are added (asking
+    their torque to come down to the limit) and the fit repeated, a few passes.
+    """
+    rows, target = basis[:6] / ROOT_UNIT_N, needed[:6] / ROOT_UNIT_N
+    active = np.zeros(len(needed) - 6, dtype=bool)
+    weights, _ = nnls(rows, target, maxiter=4000)
+    for _ in range(FIT_PASSES):
+        torque = needed[6:] - basis[6:] @ weights
+        over = np.abs(torque) > dof_limits[6:]
+        if not np.any(over & ~active):
+            break
+        active |= over
+        index = np.flatnonzero(active)
+        scale = 1.0 / (TORQUE_EXCESS_UNIT * dof_limits[6:][index])
+        bound = np.sign(torque[index]) * dof_limits[6:][index]
+        # torque = needed - basis w  ->  want  basis w ~= needed - bound  on active joints
+        stacked = np.concatenate([rows, scale[:, None] * basis[6:][index]])
+        goal = np.concatenate([target, scale * (needed[6:][index] - bound)])
+        weights, _ = nnls(stacked, goal, maxiter=4000)
+    return weights
 
 
 def inverse_dynamics(
@@ -137,10 +167,7 @@ def inverse_dynamics(
                     forces_dirs.append(_EDGES)
             if columns:
                 basis = np.concatenate(columns, axis=1)  # (nv, C)
-                scale = np.sqrt(JOINT_EFFORT_WEIGHT) / dof_limits[6:, None]
-                stacked = np.concatenate([basis[:6], scale * basis[6:]])
-                target = np.concatenate([needed[:6], scale[:, 0] * needed[6:]])
-                weights, _ = nnls(stacked, target, maxiter=4000)
+                weights = _fit_contact_forces(basis, needed, dof_limits)
                 supplied = basis @ weights
                 contact_force[t] = np.concatenate(forces_dirs, axis=1) @ weights
             else:

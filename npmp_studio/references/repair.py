@@ -192,8 +192,16 @@ def flight_acceleration_error(body: Humanoid, qpos: np.ndarray, labels: np.ndarr
     return worst
 
 
-def repair(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float, config: RepairConfig = RepairConfig()) -> np.ndarray:
-    """Repaired ``qpos (T, nq)``: stance soles on the floor and still, flight ballistic."""
+def sole_targets(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, config: RepairConfig = RepairConfig()):
+    """Per frame, the (sole point, floor target) pairs of every part in stance."""
+    return _sole_targets(body, qpos, labels, config)
+
+
+def repair(
+    body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float, config: RepairConfig = RepairConfig()
+) -> tuple[np.ndarray, list]:
+    """Repaired ``qpos (T, nq)`` (stance soles on the floor and still, flight ballistic) and the
+    sole targets it used (for the dynamics-aware optimisation that follows)."""
     from npmp_studio.clips.features import body_positions
 
     keypoints = body_positions(body, qpos, body.body_ids(list(KEYPOINT_BODY.values())))
@@ -201,4 +209,4 @@ def repair(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float, co
     out = _TrajectoryIK(body, config).solve(qpos, keypoints, targets)
     if config.ballistic:
         out, _ = make_ballistic(body, out, labels, dt_s)
-    return out
+    return out, targets

@@ -29,13 +29,15 @@ from npmp_studio.humanoid import Humanoid, load_humanoid
 from npmp_studio.references.contacts import ContactConfig, contact_quality, label_contacts, track_parts
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
-from npmp_studio.references.repair import RepairConfig, flight_acceleration_error, repair
+from npmp_studio.references.optimise import OptimiseConfig, optimise
+from npmp_studio.references.repair import RepairConfig, flight_acceleration_error, make_ballistic, repair
 
 
 @dataclass(frozen=True)
 class ReferenceConfig:
     contacts: ContactConfig = ContactConfig()
     repair: RepairConfig = RepairConfig()
+    optimise: OptimiseConfig = OptimiseConfig()
 
     def digest(self) -> str:
         return hashlib.sha1(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:12]
@@ -65,7 +67,11 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
     """Everything the stage does to one clip."""
     body = load_humanoid()
     labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
-    repaired = repair(body, clip.qpos, labels, clip.dt_s, config.repair)
+    repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair)
+    repaired_measure = _measure(body, repaired, labels, clip.dt_s)
+    repaired, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise)
+    if config.repair.ballistic:  # the optimiser trades flight residual against the rest: make it exact
+        repaired, _ = make_ballistic(body, repaired, labels, clip.dt_s)
     dynamics = inverse_dynamics(body, repaired, clip.dt_s, labels)
     nominal = feedforward(body, repaired, dynamics.joint_torque_nm)
     keypoint_ids = body.body_ids(list(KEYPOINT_BODY.values()))
@@ -75,6 +81,9 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
     mocap_error = clip.info.report.mean_keypoint_error_cm if clip.info.report else None
     report = {
         "before": _measure(body, clip.qpos, labels, clip.dt_s),
+        "after_repair": repaired_measure,
+        "optimiser_cost": [round(costs[0], 1), round(costs[-1], 1)],
+        "optimiser_iterations": len(costs) - 1,
         "after": {**_measure(body, repaired, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
         "keypoint_displacement_cm_mean": round(float(moved_cm.mean()), 3),
         "keypoint_error_vs_mocap_cm_before": mocap_error,
@@ -104,6 +113,15 @@ def _load(path: Path, digest: str) -> ClipResult | None:
                           report=json.loads(str(data["report"])))
 
 
+def _work(job: tuple[str, str, str, ReferenceConfig]) -> str:
+    """One clip in a worker process (cached result written atomically)."""
+    library_path, name, cache, config = job
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    result = process_clip(ClipLibrary(library_path).load(name), config)
+    _save(Path(cache), result, config.digest())
+    return name
+
+
 def build_references(
     library_path: str | Path,
     out_path: str | Path,
@@ -111,6 +129,7 @@ def build_references(
     work_dir: str | Path,
     config: ReferenceConfig = ReferenceConfig(),
     names: list[str] | None = None,
+    workers: int = 1,
     progress: bool = True,
 ) -> dict[str, dict]:
     """Run the stage on every clip (or ``names``); returns ``{clip: report}``."""
@@ -118,14 +137,22 @@ def build_references(
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     digest = config.digest()
+    names = list(names or library.names())
+    todo = [n for n in names if _load(work_dir / f"{n}.npz", digest) is None]
+    jobs = [(str(library.path), n, str(work_dir / f"{n}.npz"), config) for n in todo]
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for _ in tqdm(pool.imap_unordered(_work, jobs), total=len(jobs), desc="references", unit="clip", disable=not progress):
+                pass
+    else:
+        for job in tqdm(jobs, desc="references", unit="clip", disable=not progress):
+            _work(job)
     clips, extras, reports = [], {}, {}
-    for name in tqdm(names or library.names(), desc="references", unit="clip", disable=not progress):
+    for name in names:
         clip = library.load(name)
-        cache = work_dir / f"{name}.npz"
-        result = _load(cache, digest)
-        if result is None:
-            result = process_clip(clip, config)
-            _save(cache, result, digest)
+        result = _load(work_dir / f"{name}.npz", digest)
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None

@@ -1,0 +1,153 @@
+"""The references stage: contact labels, ballistic flight, inverse dynamics, optimisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import require_data
+from npmp_studio.clips.grounding import ground
+from npmp_studio.humanoid import load_humanoid
+from npmp_studio.references.contacts import PARTS, _runs, flight_phases, label_contacts, track_parts
+from npmp_studio.references.dynamics import inverse_dynamics
+from npmp_studio.references.feedforward import feedforward
+from npmp_studio.references.repair import GRAVITY_M_S2, centre_of_mass, flight_acceleration_error, make_ballistic
+
+DT = 0.03
+
+
+def _standing(frames: int = 10) -> np.ndarray:
+    """A symmetric standing pose (feet under the hips), grounded, held still."""
+    body = load_humanoid()
+    qpos = body.standing_qpos()
+    qpos[body.joint_qpos_adr[body.joint_index("lfemurrz")]] = -0.35
+    qpos[body.joint_qpos_adr[body.joint_index("rfemurrz")]] = 0.35
+    grounded, _ = ground(body, np.tile(qpos, (frames, 1)), every_frame=True)
+    return grounded
+
+
+def _hop(ballistic: bool) -> np.ndarray:
+    """Stand 10 frames, fly 10 frames (root up and down), stand 10 frames."""
+    qpos = _standing(30)
+    times = np.arange(11) * DT
+    duration = times[-1]
+    if ballistic:
+        lift = 0.5 * GRAVITY_M_S2 * times * (duration - times)  # a parabola under gravity
+    else:
+        lift = 0.25 * np.sin(np.pi * times / duration)  # same take-off and landing, not ballistic
+    qpos[9:20, 2] += lift
+    return qpos
+
+
+def test_static_standing_needs_almost_no_residual():
+    body = load_humanoid()
+    qpos = _standing()
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    assert labels[:, :4].all() and not labels[:, 4:].any()  # both feet flat, hands free
+    summary = inverse_dynamics(body, qpos, DT, labels).summary()
+    weight = body.mass_kg * GRAVITY_M_S2
+    assert summary["residual_force_mean_n"] < 0.01 * weight  # ~0 of 687 N
+    assert summary["residual_torque_mean_nm"] < 2.0
+    assert summary["max_torque_ratio"] < 1.0
+
+
+def test_a_ballistic_hop_stays_ballistic_and_a_false_one_is_made_ballistic():
+    body = load_humanoid()
+    for ballistic in (True, False):
+        qpos = _hop(ballistic)
+        labels = label_contacts(track_parts(body, qpos, DT), DT)
+        phases = flight_phases(labels)
+        assert len(phases) == 1
+        start, stop = phases[0]
+        assert 9 <= start <= 12 and 17 <= stop <= 20
+        before = flight_acceleration_error(body, qpos, labels, DT)
+        repaired, _ = make_ballistic(body, qpos, labels, DT)
+        after = flight_acceleration_error(body, repaired, labels, DT)
+        assert after < 1e-6
+        if ballistic:
+            assert before < 1e-6
+            np.testing.assert_allclose(repaired, qpos, atol=1e-9)
+        else:
+            assert before > 5.0
+        com = centre_of_mass(body, repaired)
+        np.testing.assert_allclose(com[: start - 1], centre_of_mass(body, qpos)[: start - 1], atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    require_data()
+    from npmp_studio.facade import DEFAULT_LIBRARY, Studio
+
+    return Studio(DEFAULT_LIBRARY)
+
+
+def test_contact_labels_on_a_walk_alternate(shipped):
+    body = load_humanoid()
+    clip = shipped.reference("amc_walk_1")
+    labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s)
+    left = labels[:, PARTS.index("left_heel")] | labels[:, PARTS.index("left_toe")]
+    right = labels[:, PARTS.index("right_heel")] | labels[:, PARTS.index("right_toe")]
+    assert (left | right).all()  # a walk never flies
+    assert not labels[:, 4:].any()  # nor walks on its hands
+    left_runs = [(a, b) for a, b, v in _runs(left) if v]
+    right_runs = [(a, b) for a, b, v in _runs(right) if v]
+    assert len(left_runs) >= 2 and len(right_runs) >= 2
+    # Alternation: between the starts of two left stances a right stance starts, and it
+    # starts after the first of them has begun (one step each).
+    for (first, _), (second, _) in zip(left_runs, left_runs[1:]):
+        assert sum(first < a < second for a, _ in right_runs) == 1
+    double_support = (left & right).mean()
+    assert 0.05 < double_support < 0.5
+
+
+def test_optimised_run_has_lower_residual_than_its_input(shipped):
+    from npmp_studio.references.stage import process_clip
+
+    result = process_clip(shipped.reference("deepmimic_run"))
+    before, after = result.report["before"], result.report["after"]
+    assert after["residual_force_mean_n"] < 0.5 * before["residual_force_mean_n"]
+    assert after["flight_com_acceleration_error_m_s2"] < 1e-6
+    assert result.ctrl.shape == (result.qpos.shape[0], 56)
+    assert np.all(np.abs(result.ctrl) <= 1.0)
+
+
+def test_feedforward_holds_a_standing_pose_with_its_torques():
+    body = load_humanoid()
+    qpos = _standing()
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    dynamics = inverse_dynamics(body, qpos, DT, labels)
+    nominal = feedforward(body, qpos, dynamics.joint_torque_nm)
+    model = body.model
+    kp = -model.actuator_biasprm[:, 1]
+    target = (model.actuator_gainprm[:, 0] * nominal.act0 + model.actuator_biasprm[:, 0]) / kp
+    angles = qpos[0, body.joint_qpos_adr][body.actuator_joint_index]
+    torque = dynamics.joint_torque_nm[0][body.actuator_joint_index]
+    # A servo's target cannot leave its joint range (controls in [-1, 1]): where the pose sits
+    # at a limit, the torque pushing further is out of reach; everywhere else it is exact.
+    reachable = np.abs(nominal.act0) < 1.0 - 1e-9
+    assert reachable.mean() > 0.8
+    np.testing.assert_allclose((kp * (target - angles))[reachable], np.clip(torque, -kp, kp)[reachable], atol=1e-6)
+    # Held still: the filter is at rest, so the control equals the activation.
+    np.testing.assert_allclose(nominal.ctrl[3], nominal.act0, atol=1e-9)
+
+
+def test_stage_is_deterministic_and_resumes(shipped, tmp_path):
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.references.stage import build_references
+
+    names = ["deepmimic_jog", "deepmimic_walk"]
+    work = tmp_path / "work"
+    first = build_references(shipped.library_path, tmp_path / "a.h5", work_dir=work, names=names[:1], progress=False)
+    cached = (work / "deepmimic_jog.npz").stat().st_mtime_ns
+    # "Killed" after one clip: the next run reuses it and does the other.
+    second = build_references(shipped.library_path, tmp_path / "b.h5", work_dir=work, names=names, progress=False)
+    assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
+    assert second["deepmimic_jog"] == first["deepmimic_jog"]
+    fresh = build_references(shipped.library_path, tmp_path / "c.h5", work_dir=tmp_path / "fresh", names=names, progress=False)
+    assert fresh == second
+    a, c = ClipLibrary(tmp_path / "b.h5"), ClipLibrary(tmp_path / "c.h5")
+    for name in names:
+        np.testing.assert_array_equal(a.load(name).qpos, c.load(name).qpos)
+        extras = a.extras(name)
+        assert extras["contacts"].shape == (a.load(name).num_frames, len(PARTS))
+        assert extras["ctrl"].shape == (a.load(name).num_frames, 56)
