@@ -139,3 +139,20 @@ def test_categories_from_descriptions():
     assert categorise("playground - forward jumps, turn around") == "jump"
     assert categorise("backflip") == "acrobatics"
     assert categorise("wash self") == "other"
+
+
+def test_mocap_keypoints_travel_with_clips_snippets_and_the_library(tmp_path):
+    from npmp_studio.clips.keypoints import KEYPOINT_NAMES
+    from npmp_studio.clips.library import ClipLibrary, write_library
+    from npmp_studio.clips.retarget import keypoint_errors_cm
+
+    [clip] = import_file(DEEPMIMIC_DIR / "humanoid3d_walk.txt")
+    assert clip.mocap_keypoints_m.shape == (clip.num_frames, len(KEYPOINT_NAMES), 3)
+    errors = keypoint_errors_cm(load_humanoid(), clip.qpos, clip.mocap_keypoints_m)
+    assert np.nanmean(errors) == pytest.approx(clip.info.report.mean_keypoint_error_cm, abs=1e-3)
+    write_library(tmp_path / "lib.h5", [clip])
+    stored = ClipLibrary(tmp_path / "lib.h5").load(clip.name)
+    np.testing.assert_allclose(stored.mocap_keypoints_m, clip.mocap_keypoints_m, atol=1e-6)
+    mirrored = mirrored_copy(clip)
+    mirror_errors = keypoint_errors_cm(load_humanoid(), mirrored.qpos, mirrored.mocap_keypoints_m)
+    assert np.nanmean(mirror_errors) < np.nanmean(errors) + 1.0  # the mirror image fits its mirrored mocap

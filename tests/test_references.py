@@ -61,7 +61,7 @@ def test_a_ballistic_hop_stays_ballistic_and_a_false_one_is_made_ballistic():
         start, stop = phases[0]
         assert 9 <= start <= 12 and 17 <= stop <= 20
         before = flight_acceleration_error(body, qpos, labels, DT)
-        repaired, _ = make_ballistic(body, qpos, labels, DT)
+        repaired = make_ballistic(body, qpos, labels, DT)
         after = flight_acceleration_error(body, repaired, labels, DT)
         assert after < 1e-6
         if ballistic:

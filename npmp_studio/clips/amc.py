@@ -18,7 +18,13 @@ import numpy as np
 from npmp_studio.clips.grounding import GroundingConfig, ground
 from npmp_studio.clips.keypoints import KEYPOINT_BODY, KEYPOINT_NAMES
 from npmp_studio.clips.report import measure
-from npmp_studio.clips.retarget import _leg_length, humanoid_keypoint_positions, keypoint_errors_cm, rescale_to_humanoid
+from npmp_studio.clips.retarget import (
+    _leg_length,
+    full_keypoints,
+    humanoid_keypoint_positions,
+    keypoint_errors_cm,
+    rescale_to_humanoid,
+)
 from npmp_studio.clips.trajectory import RetargetReport
 from npmp_studio.errors import MalformedFileError
 from npmp_studio.humanoid import CONTROL_DT_S, load_humanoid
@@ -64,7 +70,8 @@ def _validate_text(path: Path) -> None:
 def read_amc(
     path: str | Path, *, dt_s: float = CONTROL_DT_S, grounding: GroundingConfig = GroundingConfig()
 ) -> tuple[np.ndarray, RetargetReport, np.ndarray]:
-    """The 2020 walker's ``qpos (T, 63)`` at ``dt_s``, its report and keypoint errors ``(T, K)`` cm."""
+    """The 2020 walker's ``qpos (T, 63)`` at ``dt_s``, its report and the mocap keypoints
+    ``(T, 18, 3)`` it is measured against."""
     from dm_control.suite.utils import parse_amc
 
     path = Path(path)
@@ -106,7 +113,7 @@ def read_amc(
     # No IK margin here: the copied angles are only clipped to the ranges, so "clamped" counts
     # frames with a joint at a limit itself.
     report = measure(body, qpos, dt_s, keypoint_error_cm=errors, limit_margin_rad=0.0, notes=notes, grounding=grounding)
-    return qpos, report, errors
+    return qpos, report, full_keypoints(targets, names)
 
 
 def _suite_standing(model: mujoco.MjModel) -> np.ndarray:

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from npmp_studio.clips.mirror import mirror_qpos
+from npmp_studio.clips.keypoints import KEYPOINT_NAMES, mirror_name
+from npmp_studio.clips.mirror import WORLD_REFLECTION, mirror_qpos
+from npmp_studio.clips.retarget import keypoint_errors_cm
 from npmp_studio.clips.report import measure
 from npmp_studio.clips.trajectory import ReferenceTrajectory, RetargetReport
 from npmp_studio.humanoid import load_humanoid
@@ -72,25 +74,27 @@ def cut_snippets(clip: ReferenceTrajectory) -> list[ReferenceTrajectory]:
     for k in range(count):
         start, stop = bounds[k], bounds[k + 1]
         qpos = clip.qpos[start:stop].copy()
-        errors = None if clip.keypoint_error_cm is None else clip.keypoint_error_cm[start:stop]
+        keypoints = None if clip.mocap_keypoints_m is None else clip.mocap_keypoints_m[start:stop]
         info = dataclasses.replace(
             clip.info,
             name=f"{clip.name}_s{k}",
             parent=clip.name,
             start_frame=clip.info.start_frame + start,
-            report=_snippet_report(clip, qpos, errors),
+            report=_snippet_report(clip, qpos, keypoints),
         )
-        snippets.append(ReferenceTrajectory(qpos=qpos, info=info, dt_s=clip.dt_s, keypoint_error_cm=errors))
+        snippets.append(ReferenceTrajectory(qpos=qpos, info=info, dt_s=clip.dt_s, mocap_keypoints_m=keypoints))
     return snippets
 
 
-def _snippet_report(clip: ReferenceTrajectory, qpos: np.ndarray, errors: np.ndarray | None) -> RetargetReport | None:
+def _snippet_report(clip: ReferenceTrajectory, qpos: np.ndarray, keypoints: np.ndarray | None) -> RetargetReport | None:
     """The parent's report measured again on the snippet's own frames."""
     if clip.info.report is None:
         return None
     notes = clip.info.report.notes
+    body = load_humanoid()
+    errors = None if keypoints is None else keypoint_errors_cm(body, qpos, keypoints)
     return measure(
-        load_humanoid(), qpos, clip.dt_s, keypoint_error_cm=errors,
+        body, qpos, clip.dt_s, keypoint_error_cm=errors,
         limit_margin_rad=float(notes.get("limit_margin_rad", 0.0)), notes=notes,
     )
 
@@ -98,7 +102,11 @@ def _snippet_report(clip: ReferenceTrajectory, qpos: np.ndarray, errors: np.ndar
 def mirrored_copy(clip: ReferenceTrajectory) -> ReferenceTrajectory:
     """The left/right mirror image, named ``<name>_mirror`` and marked ``mirrored``."""
     info = dataclasses.replace(clip.info, name=f"{clip.name}_mirror", mirrored=True)
-    return ReferenceTrajectory(qpos=mirror_qpos(load_humanoid(), clip.qpos), info=info, dt_s=clip.dt_s)
+    keypoints = None
+    if clip.mocap_keypoints_m is not None:  # reflect the world and swap sides
+        swap = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
+        keypoints = (clip.mocap_keypoints_m @ WORLD_REFLECTION)[:, swap]
+    return ReferenceTrajectory(qpos=mirror_qpos(load_humanoid(), clip.qpos), info=info, dt_s=clip.dt_s, mocap_keypoints_m=keypoints)
 
 
 def _stable_rank(name: str) -> str:

@@ -67,19 +67,19 @@ def import_file(path: str | Path, options: ImportOptions = ImportOptions()) -> l
     if fmt == "hdf5":
         return [_with_foot_report(clip, options) for clip in read_foreign_hdf5(path)]
     if fmt == "amc":
-        qpos, report, errors = read_amc(path, dt_s=options.retarget.dt_s, grounding=options.retarget.grounding)
+        qpos, report, keypoints = read_amc(path, dt_s=options.retarget.dt_s, grounding=options.retarget.grounding)
         name = path.stem
     else:
         if fmt == "bvh":
             source = read_bvh(path, mapping=options.bone_map)
         else:
             source = read_deepmimic(path)
-        qpos, report, errors = retarget(source, options.retarget)
+        qpos, report, keypoints = retarget(source, options.retarget)
         name = source.name
     prefix = {"amc": "amc", "bvh": "cmu", "deepmimic": "deepmimic"}[fmt]
     clip_name = f"{prefix}_{name}"
     info = _info(path, clip_name, fmt, report, options)
-    return [ReferenceTrajectory(qpos=qpos, info=info, dt_s=options.retarget.dt_s, keypoint_error_cm=errors)]
+    return [ReferenceTrajectory(qpos=qpos, info=info, dt_s=options.retarget.dt_s, mocap_keypoints_m=keypoints)]
 
 
 def _with_foot_report(clip: ReferenceTrajectory, options: ImportOptions) -> ReferenceTrajectory:

@@ -149,7 +149,9 @@ class ClipLibrary:
                     group = f[name]
                     qpos = _read_qpos(self.path, group, load_humanoid())
                     dt_s = float(group.attrs["dt"])
-                self._cache[name] = ReferenceTrajectory(qpos=qpos, info=info, dt_s=dt_s)
+                    stored = group.get(f"{EXTRAS_GROUP}/mocap_keypoints")
+                    keypoints = None if stored is None else np.asarray(stored, dtype=np.float64)
+                self._cache[name] = ReferenceTrajectory(qpos=qpos, info=info, dt_s=dt_s, mocap_keypoints_m=keypoints)
             return self._cache[name]
 
     def load_all(self) -> list[ReferenceTrajectory]:
@@ -235,7 +237,10 @@ def write_library(
             for clip in clips:
                 group = out.create_group(clip.name)
                 _write_clip(group, clip, body)
-                for key, values in (extras or {}).get(clip.name, {}).items():
+                arrays = dict((extras or {}).get(clip.name, {}))
+                if clip.mocap_keypoints_m is not None:
+                    arrays.setdefault("mocap_keypoints", clip.mocap_keypoints_m.astype(np.float32))
+                for key, values in arrays.items():
                     group.create_dataset(f"{EXTRAS_GROUP}/{key}", data=values, compression="gzip", shuffle=True)
         os.replace(temp_name, path)
     except BaseException:

@@ -47,8 +47,8 @@ def measure(
     grounding: GroundingConfig = GroundingConfig(),
 ) -> RetargetReport:
     """Report of ``qpos (T, nq)`` given its per-frame, per-keypoint errors ``(T, K)`` (or None)."""
-    if keypoint_error_cm is not None and keypoint_error_cm.size:
-        mean_error, max_error = float(keypoint_error_cm.mean()), float(keypoint_error_cm.max())
+    if keypoint_error_cm is not None and np.isfinite(keypoint_error_cm).any():
+        mean_error, max_error = float(np.nanmean(keypoint_error_cm)), float(np.nanmax(keypoint_error_cm))
     else:
         mean_error = max_error = 0.0
     feet = foot_metrics(body, qpos, dt_s, grounding)

@@ -17,7 +17,7 @@ import numpy as np
 from npmp_studio.clips.features import body_positions
 from npmp_studio.clips.grounding import GroundingConfig, ground
 from npmp_studio.clips.report import measure
-from npmp_studio.clips.keypoints import KEYPOINT_BODY, KEYPOINT_PARENT
+from npmp_studio.clips.keypoints import KEYPOINT_BODY, KEYPOINT_NAMES, KEYPOINT_PARENT
 from npmp_studio.clips.source import SourceMotion
 from npmp_studio.clips.trajectory import RetargetReport
 from npmp_studio.humanoid import CONTROL_DT_S, Humanoid, load_humanoid
@@ -201,16 +201,25 @@ def _initial_pose(body: Humanoid, targets: np.ndarray, names: tuple[str, ...]) -
     return qpos
 
 
-def keypoint_errors_cm(body: Humanoid, qpos: np.ndarray, targets: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
-    """(T, K) distance between the humanoid's keypoints and ``targets (T, K, 3)``, in cm."""
+def keypoint_errors_cm(body: Humanoid, qpos: np.ndarray, targets: np.ndarray, names: tuple[str, ...] = KEYPOINT_NAMES) -> np.ndarray:
+    """(T, K) distance between the humanoid's keypoints and ``targets (T, K, 3)``, in cm (NaN
+    where a target is NaN)."""
     return 100.0 * np.linalg.norm(humanoid_keypoint_positions(body, qpos, names) - targets, axis=-1)
+
+
+def full_keypoints(targets: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """(T, K, 3) targets of ``names`` spread into all 18 ``KEYPOINT_NAMES`` (NaN elsewhere)."""
+    out = np.full((targets.shape[0], len(KEYPOINT_NAMES), 3), np.nan)
+    for k, name in enumerate(names):
+        out[:, KEYPOINT_NAMES.index(name)] = targets[:, k]
+    return out
 
 
 def retarget(
     source: SourceMotion, config: RetargetConfig = RetargetConfig()
 ) -> tuple[np.ndarray, RetargetReport, np.ndarray]:
-    """Joint-angle reference ``qpos (T, nq)`` at ``config.dt_s``, its report and the per-frame
-    keypoint errors ``(T, K)`` in cm (kept so that snippets can be reported on their own)."""
+    """Joint-angle reference ``qpos (T, nq)`` at ``config.dt_s``, its report and the mocap
+    keypoints it was fitted to, ``(T, 18, 3)`` (see ``ReferenceTrajectory.mocap_keypoints_m``)."""
     body = load_humanoid()
     names = source.keypoint_names
     positions = resample(source.keypoints_m, source.fps, config.dt_s)
@@ -239,4 +248,4 @@ def retarget(
         body, qpos, config.dt_s, keypoint_error_cm=errors, limit_margin_rad=config.limit_margin_rad, notes=notes,
         grounding=config.grounding,
     )
-    return qpos, report, errors
+    return qpos, report, full_keypoints(grounded_targets, names)

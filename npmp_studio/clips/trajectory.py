@@ -60,9 +60,10 @@ class ReferenceTrajectory:
     qpos: np.ndarray
     info: ClipInfo
     dt_s: float = CONTROL_DT_S
-    keypoint_error_cm: np.ndarray | None = field(default=None, compare=False)
-    """(T, K) per-frame keypoint errors from import (not stored in the library; lets a snippet
-    be reported on its own frames)."""
+    mocap_keypoints_m: np.ndarray | None = field(default=None, compare=False)
+    """(T, 18, 3) the mocap's keypoints (``KEYPOINT_NAMES`` order; NaN where the source rig has
+    none), bones at the humanoid's lengths and grounded as the clip is: what keypoint errors
+    are measured against, here and in later stages. Stored under ``<clip>/npmp/``."""
 
     @property
     def name(self) -> str:

@@ -236,11 +236,14 @@ def optimise(
     labels: np.ndarray,
     sole_targets: list,
     config: OptimiseConfig = OptimiseConfig(),
+    *,
+    keypoints: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[float]]:
-    """Optimised ``qpos (T, nq)`` and the total cost per iteration."""
-    from npmp_studio.clips.features import body_positions
+    """Optimised ``qpos (T, nq)`` and the total cost per iteration. ``keypoints (T, 18, 3)``
+    are what the body's keypoints should stay near (default: the input's own)."""
+    from npmp_studio.references.repair import keypoint_targets
 
-    keypoints = body_positions(body, qpos, body.body_ids(list(KEYPOINT_BODY.values())))
+    keypoints = keypoint_targets(body, qpos, keypoints)
     # Force only where a sole point is held on the floor: the points the repair put there.
     stance_points = [[point for point, _ in sole_targets[t]] for t in range(len(qpos))]
     problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config)

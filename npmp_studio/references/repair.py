@@ -36,7 +36,7 @@ class RepairConfig:
     ballistic: bool = True
 
 
-def _sole_targets(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, config: RepairConfig):
+def sole_targets(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, config: RepairConfig = RepairConfig()):
     """Per frame, a list of (point, target xyz): each carrying sole point of a stance run, at
     its mean horizontal position over the run and on the floor."""
     model = body.model
@@ -153,16 +153,14 @@ def centre_of_mass(body: Humanoid, qpos: np.ndarray) -> np.ndarray:
     return out
 
 
-def make_ballistic(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> tuple[np.ndarray, float]:
+def make_ballistic(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> np.ndarray:
     """Shift the root in each flight phase so the centre of mass follows gravity.
 
     The arc passes through the centre of mass at the last stance frame before take-off and the
-    first at landing; horizontally it moves at constant velocity. Returns the new ``qpos`` and
-    the worst deviation of the *input's* flight centre-of-mass acceleration from gravity (m/s^2).
+    first at landing; horizontally it moves at constant velocity. Stance frames are unchanged.
     """
     out = qpos.copy()
     com = centre_of_mass(body, qpos)
-    worst = 0.0
     for start, stop in flight_phases(labels):
         a, b = start - 1, stop  # anchors: stance frames on either side
         times = (np.arange(a, b + 1) - a) * dt_s
@@ -170,13 +168,8 @@ def make_ballistic(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: f
         horizontal = com[a, :2] + np.outer(times / duration, com[b, :2] - com[a, :2])
         vertical_speed = (com[b, 2] - com[a, 2] + 0.5 * GRAVITY_M_S2 * duration**2) / duration
         vertical = com[a, 2] + vertical_speed * times - 0.5 * GRAVITY_M_S2 * times**2
-        arc = np.column_stack([horizontal, vertical])
-        out[a : b + 1, :3] += arc - com[a : b + 1]
-        if b - a >= 2:
-            acceleration = np.diff(com[a : b + 1], n=2, axis=0) / dt_s**2
-            acceleration[:, 2] += GRAVITY_M_S2
-            worst = max(worst, float(np.linalg.norm(acceleration, axis=1).max()))
-    return out, worst
+        out[a : b + 1, :3] += np.column_stack([horizontal, vertical]) - com[a : b + 1]
+    return out
 
 
 def flight_acceleration_error(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> float:
@@ -192,21 +185,32 @@ def flight_acceleration_error(body: Humanoid, qpos: np.ndarray, labels: np.ndarr
     return worst
 
 
-def sole_targets(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, config: RepairConfig = RepairConfig()):
-    """Per frame, the (sole point, floor target) pairs of every part in stance."""
-    return _sole_targets(body, qpos, labels, config)
+def keypoint_targets(body: Humanoid, qpos: np.ndarray, mocap_keypoints: np.ndarray | None) -> np.ndarray:
+    """(T, 18, 3) what the body's keypoints should stay near: the mocap's where it has them,
+    the input reference's own elsewhere."""
+    from npmp_studio.clips.features import body_positions
+
+    own = body_positions(body, qpos, body.body_ids(list(KEYPOINT_BODY.values())))
+    if mocap_keypoints is None:
+        return own
+    return np.where(np.isfinite(mocap_keypoints), mocap_keypoints, own)
 
 
 def repair(
-    body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float, config: RepairConfig = RepairConfig()
+    body: Humanoid,
+    qpos: np.ndarray,
+    labels: np.ndarray,
+    dt_s: float,
+    config: RepairConfig = RepairConfig(),
+    *,
+    mocap_keypoints: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list]:
     """Repaired ``qpos (T, nq)`` (stance soles on the floor and still, flight ballistic) and the
-    sole targets it used (for the dynamics-aware optimisation that follows)."""
-    from npmp_studio.clips.features import body_positions
-
-    keypoints = body_positions(body, qpos, body.body_ids(list(KEYPOINT_BODY.values())))
-    targets = _sole_targets(body, qpos, labels, config)
+    sole targets it used (for the dynamics-aware optimisation that follows). Keypoints are kept
+    near ``mocap_keypoints (T, 18, 3)`` when given, else near the input's own."""
+    keypoints = keypoint_targets(body, qpos, mocap_keypoints)
+    targets = sole_targets(body, qpos, labels, config)
     out = _TrajectoryIK(body, config).solve(qpos, keypoints, targets)
     if config.ballistic:
-        out, _ = make_ballistic(body, out, labels, dt_s)
+        out = make_ballistic(body, out, labels, dt_s)
     return out, targets

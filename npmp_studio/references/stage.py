@@ -24,6 +24,7 @@ from tqdm import tqdm
 from npmp_studio.clips.features import body_positions
 from npmp_studio.clips.keypoints import KEYPOINT_BODY
 from npmp_studio.clips.library import ClipLibrary, write_library
+from npmp_studio.clips.retarget import keypoint_errors_cm
 from npmp_studio.clips.trajectory import ReferenceTrajectory
 from npmp_studio.humanoid import Humanoid, load_humanoid
 from npmp_studio.references.contacts import ContactConfig, contact_quality, label_contacts, track_parts
@@ -67,18 +68,23 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
     """Everything the stage does to one clip."""
     body = load_humanoid()
     labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
-    repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair)
+    mocap = clip.mocap_keypoints_m
+    repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
     repaired_measure = _measure(body, repaired, labels, clip.dt_s)
-    repaired, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise)
+    repaired, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise, keypoints=mocap)
     if config.repair.ballistic:  # the optimiser trades flight residual against the rest: make it exact
-        repaired, _ = make_ballistic(body, repaired, labels, clip.dt_s)
+        repaired = make_ballistic(body, repaired, labels, clip.dt_s)
     dynamics = inverse_dynamics(body, repaired, clip.dt_s, labels)
     nominal = feedforward(body, repaired, dynamics.joint_torque_nm)
     keypoint_ids = body.body_ids(list(KEYPOINT_BODY.values()))
     moved_cm = 100 * np.linalg.norm(
         body_positions(body, repaired, keypoint_ids) - body_positions(body, clip.qpos, keypoint_ids), axis=-1
     )
-    mocap_error = clip.info.report.mean_keypoint_error_cm if clip.info.report else None
+    if mocap is not None:
+        error_before = float(np.nanmean(keypoint_errors_cm(body, clip.qpos, mocap)))
+        error_after = float(np.nanmean(keypoint_errors_cm(body, repaired, mocap)))
+    else:
+        error_before = error_after = None
     report = {
         "before": _measure(body, clip.qpos, labels, clip.dt_s),
         "after_repair": repaired_measure,
@@ -86,8 +92,8 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
         "optimiser_iterations": len(costs) - 1,
         "after": {**_measure(body, repaired, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
         "keypoint_displacement_cm_mean": round(float(moved_cm.mean()), 3),
-        "keypoint_error_vs_mocap_cm_before": mocap_error,
-        "keypoint_error_vs_mocap_cm_after_bound": None if mocap_error is None else round(mocap_error + float(moved_cm.mean()), 3),
+        "keypoint_error_vs_mocap_cm_before": None if error_before is None else round(error_before, 3),
+        "keypoint_error_vs_mocap_cm_after": None if error_after is None else round(error_after, 3),
         "flight_frames": int((~labels.any(axis=1)).sum()),
         "time_scale": 1.0,
     }

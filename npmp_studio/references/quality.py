@@ -1,0 +1,97 @@
+"""The references stage's table for docs/RESULTS.md, from its JSON report.
+
+``python -m npmp_studio.references.quality assets/references_report.json``
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+FORCE_TARGET_N = 50.0
+TORQUE_RATIO_TARGET = 1.2
+KEYPOINT_RISE_TARGET_CM = 1.0
+
+
+def keypoint_rise_cm(report: dict) -> float:
+    """Rise of the mean keypoint error against the mocap (the displacement where not known)."""
+    before, after = report.get("keypoint_error_vs_mocap_cm_before"), report.get("keypoint_error_vs_mocap_cm_after")
+    if before is None or after is None:
+        return report["keypoint_displacement_cm_mean"]
+    return after - before
+
+
+def passes(report: dict) -> tuple[bool, bool, bool]:
+    after = report["after"]
+    return (
+        after["residual_force_mean_n"] <= FORCE_TARGET_N,
+        after["max_torque_ratio"] <= TORQUE_RATIO_TARGET,
+        keypoint_rise_cm(report) <= KEYPOINT_RISE_TARGET_CM,
+    )
+
+
+def quality_markdown(reports: dict[str, dict]) -> str:
+    lines = [
+        "| clip | flight frames | residual force mean / p90 (N) before -> after | residual torque mean / p90 (N m) before -> after "
+        "| frames over a torque limit before -> after | max torque / limit after | flight |a - g| before -> after (m/s^2) "
+        "| stance slide / float share before -> after | keypoint error vs mocap (cm) before -> after | LM iterations |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    dynamic_ok = both_ok = all_ok = 0
+    failures = []
+    for name, r in sorted(reports.items()):
+        b, a = r["before"], r["after"]
+        force_ok, torque_ok, keypoint_ok = passes(r)
+        dynamic_ok += force_ok
+        both_ok += force_ok and torque_ok
+        all_ok += force_ok and torque_ok and keypoint_ok
+        if not (force_ok and torque_ok):
+            failures.append(f"{name} ({'force' if not force_ok else ''}{' ' if not (force_ok or torque_ok) else ''}{'torque' if not torque_ok else ''})")
+        lines.append(
+            f"| {name} | {r['flight_frames']} "
+            f"| {b['residual_force_mean_n']:.0f} / {b['residual_force_p90_n']:.0f} -> {a['residual_force_mean_n']:.0f} / {a['residual_force_p90_n']:.0f} "
+            f"| {b['residual_torque_mean_nm']:.0f} / {b['residual_torque_p90_nm']:.0f} -> {a['residual_torque_mean_nm']:.0f} / {a['residual_torque_p90_nm']:.0f} "
+            f"| {b['frames_over_torque_limit']:.0%} -> {a['frames_over_torque_limit']:.0%} | {a['max_torque_ratio']:.2f} "
+            f"| {b['flight_com_acceleration_error_m_s2']:.1f} -> {a['flight_com_acceleration_error_m_s2']:.1f} "
+            f"| {b['stance_slide_share']:.0%} / {b['stance_float_share']:.0%} -> {a['stance_slide_share']:.0%} / {a['stance_float_share']:.0%} "
+            f"| {_error_text(r)} | {r['optimiser_iterations']} |"
+        )
+    total = len(reports)
+
+    def stat(key, when):
+        return float(np.median([r[when][key] for r in reports.values()]))
+
+    summary = [
+        f"- Clips: {total}. Mean residual force <= {FORCE_TARGET_N:.0f} N: {dynamic_ok}/{total}; and no joint over "
+        f"{TORQUE_RATIO_TARGET:.0%} of its limit: {both_ok}/{total} ({both_ok / max(total, 1):.0%}); and keypoints "
+        f"error against the mocap rising <= {KEYPOINT_RISE_TARGET_CM} cm: {all_ok}/{total}.",
+        f"- Median over clips, before -> after: residual force {stat('residual_force_mean_n', 'before'):.0f} -> "
+        f"{stat('residual_force_mean_n', 'after'):.0f} N; residual torque {stat('residual_torque_mean_nm', 'before'):.0f} -> "
+        f"{stat('residual_torque_mean_nm', 'after'):.0f} N m; frames over a torque limit "
+        f"{stat('frames_over_torque_limit', 'before'):.0%} -> {stat('frames_over_torque_limit', 'after'):.0%}; max torque/limit "
+        f"{stat('max_torque_ratio', 'before'):.2f} -> {stat('max_torque_ratio', 'after'):.2f}; keypoint shift "
+        f"{float(np.median([r['keypoint_displacement_cm_mean'] for r in reports.values()])):.2f} cm.",
+        f"- Not meeting force and torque: {', '.join(failures) if failures else 'none'}",
+    ]
+    return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
+
+
+def _error_text(report: dict) -> str:
+    before, after = report.get("keypoint_error_vs_mocap_cm_before"), report.get("keypoint_error_vs_mocap_cm_after")
+    if before is None or after is None:
+        return f"shift {report['keypoint_displacement_cm_mean']:.2f}"
+    return f"{before:.2f} -> {after:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    path = Path(argv[0]) if argv else Path("assets/references_report.json")
+    print(quality_markdown(json.loads(path.read_text())["clips"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
