@@ -151,3 +151,13 @@ def test_stage_is_deterministic_and_resumes(shipped, tmp_path):
         extras = a.extras(name)
         assert extras["contacts"].shape == (a.load(name).num_frames, len(PARTS))
         assert extras["ctrl"].shape == (a.load(name).num_frames, 56)
+
+
+def test_a_long_unsupported_phase_is_not_taken_for_a_flight():
+    from npmp_studio.references.contacts import MAX_FLIGHT_FRAMES, unsupported_phases
+
+    labels = np.ones((60, len(PARTS)), dtype=bool)
+    labels[10 : 10 + MAX_FLIGHT_FRAMES + 5] = False  # e.g. hanging from a bar
+    labels[45:50] = False  # a real hop
+    assert flight_phases(labels) == [(45, 50)]
+    assert unsupported_phases(labels) == [(10, 10 + MAX_FLIGHT_FRAMES + 5)]

@@ -69,6 +69,22 @@ def clip_markdown(reference: ReferenceTrajectory) -> str:
             f"- Foot skate: {report.foot_skate_cm_per_s:.2f} cm/s",
             f"- Clamped frames: {report.clamped_frames}",
         ]
+        physics = report.notes.get("references")
+        if physics:  # a library written by the references stage
+            before, after = physics["before"], physics["after"]
+            lines += [
+                "",
+                "**Physical consistency** (before -> after)",
+                "",
+                f"- Residual root force: {before['residual_force_mean_n']:.0f} -> {after['residual_force_mean_n']:.0f} N",
+                f"- Max joint torque / limit: {before['max_torque_ratio']:.2f} -> {after['max_torque_ratio']:.2f}",
+                f"- Flight frames: {physics['flight_frames']}",
+            ]
+            if physics.get("keypoint_error_vs_mocap_cm_after") is not None:
+                lines.append(
+                    f"- Keypoint error vs mocap: {physics['keypoint_error_vs_mocap_cm_before']:.2f} -> "
+                    f"{physics['keypoint_error_vs_mocap_cm_after']:.2f} cm"
+                )
     return "\n".join(lines)
 
 

@@ -197,14 +197,30 @@ def label_contacts(tracks: PartTracks, dt_s: float, config: ContactConfig = Cont
     return labels
 
 
+MAX_FLIGHT_FRAMES = 20
+"""0.6 s: a flight that long already rises 0.44 m; longer "flights" are support the labeller
+does not see (hanging from bars, sitting, knees and back on the floor), not ballistic motion."""
+
+
 def flight_phases(labels: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) frame ranges with no part in stance, strictly inside the clip.
+    """(start, stop) frame ranges with no part in stance, strictly inside the clip and at most
+    ``MAX_FLIGHT_FRAMES`` long.
 
     A clip that starts or ends airborne has no take-off or landing to anchor a ballistic arc,
-    so those edge runs are not returned.
+    so those edge runs are not returned; nor are unsupported runs too long to be a flight
+    (see :func:`unsupported_phases`).
     """
     airborne = ~labels.any(axis=1)
-    return [(a, b) for a, b, value in _runs(airborne) if value and a > 0 and b < len(airborne)]
+    return [
+        (a, b) for a, b, value in _runs(airborne) if value and a > 0 and b < len(airborne) and b - a <= MAX_FLIGHT_FRAMES
+    ]
+
+
+def unsupported_phases(labels: np.ndarray) -> list[tuple[int, int]]:
+    """Runs with no labelled support that are not flights: too long, or at the clip's ends."""
+    airborne = ~labels.any(axis=1)
+    flights = set(flight_phases(labels))
+    return [(a, b) for a, b, value in _runs(airborne) if value and (a, b) not in flights]
 
 
 @dataclass(frozen=True)

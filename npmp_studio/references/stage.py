@@ -1,7 +1,8 @@
 """The references stage over a whole library: label, repair, measure, feed-forward, write.
 
-Per clip the work is deterministic and cached (``<work_dir>/<clip>.npz``, written atomically),
-so a killed run resumes where it stopped; the output library is written once, at the end,
+Per clip the work is deterministic and cached (``<work_dir>/<clip>.npz``, written atomically,
+keyed by a digest of the configuration; clear the folder after changing the code), so a killed
+run resumes where it stopped; the output library is written once, at the end,
 atomically. Its clips carry the repaired ``qpos`` in dm_control's layout plus, under
 ``<clip>/npmp/``: ``contacts (T, 6)`` stance labels, ``ctrl (T, 56)`` and ``act0 (56,)`` of the
 feed-forward nominal; the before/after report is in the clip's retarget report notes under
@@ -27,11 +28,29 @@ from npmp_studio.clips.library import ClipLibrary, write_library
 from npmp_studio.clips.retarget import keypoint_errors_cm
 from npmp_studio.clips.trajectory import ReferenceTrajectory
 from npmp_studio.humanoid import Humanoid, load_humanoid
-from npmp_studio.references.contacts import ContactConfig, contact_quality, label_contacts, track_parts
+from npmp_studio.references.contacts import (
+    ContactConfig,
+    contact_quality,
+    flight_phases,
+    label_contacts,
+    track_parts,
+    unsupported_phases,
+)
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
 from npmp_studio.references.optimise import OptimiseConfig, optimise
-from npmp_studio.references.repair import RepairConfig, flight_acceleration_error, make_ballistic, repair
+from npmp_studio.references.repair import (
+    RepairConfig,
+    flight_acceleration_error,
+    keypoint_targets,
+    make_ballistic,
+    repair,
+)
+
+
+MAX_OPTIMISER_DRIFT_CM = 5.0
+"""An optimised reference whose keypoints end further than this beyond the repaired one's from
+the mocap is rejected, and the repaired one kept."""
 
 
 @dataclass(frozen=True)
@@ -71,9 +90,17 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
     mocap = clip.mocap_keypoints_m
     repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
     repaired_measure = _measure(body, repaired, labels, clip.dt_s)
-    repaired, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise, keypoints=mocap)
+    optimised, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise, keypoints=mocap)
     if config.repair.ballistic:  # the optimiser trades flight residual against the rest: make it exact
-        repaired = make_ballistic(body, repaired, labels, clip.dt_s)
+        optimised = make_ballistic(body, optimised, labels, clip.dt_s)
+    # Motions the flat floor cannot carry (hanging from bars, uneven terrain) have no nearby
+    # feasible trajectory; the optimiser then drags the body far from the mocap. Keep the
+    # repaired reference there, and say so.
+    reference_keypoints = keypoint_targets(body, clip.qpos, mocap)
+    drift_cm = lambda q: float(np.nanmean(keypoint_errors_cm(body, q, reference_keypoints)))  # noqa: E731
+    fallback = drift_cm(optimised) > MAX_OPTIMISER_DRIFT_CM + drift_cm(repaired)
+    if not fallback:
+        repaired = optimised
     dynamics = inverse_dynamics(body, repaired, clip.dt_s, labels)
     nominal = feedforward(body, repaired, dynamics.joint_torque_nm)
     keypoint_ids = body.body_ids(list(KEYPOINT_BODY.values()))
@@ -90,11 +117,13 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
         "after_repair": repaired_measure,
         "optimiser_cost": [round(costs[0], 1), round(costs[-1], 1)],
         "optimiser_iterations": len(costs) - 1,
+        "optimiser_rejected": bool(fallback),
         "after": {**_measure(body, repaired, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
         "keypoint_displacement_cm_mean": round(float(moved_cm.mean()), 3),
         "keypoint_error_vs_mocap_cm_before": None if error_before is None else round(error_before, 3),
         "keypoint_error_vs_mocap_cm_after": None if error_after is None else round(error_after, 3),
-        "flight_frames": int((~labels.any(axis=1)).sum()),
+        "flight_frames": int(sum(b - a for a, b in flight_phases(labels))),
+        "unsupported_frames": int(sum(b - a for a, b in unsupported_phases(labels))),
         "time_scale": 1.0,
     }
     return ClipResult(qpos=repaired, contacts=labels, ctrl=nominal.ctrl, act0=nominal.act0, report=report)

@@ -1,0 +1,1 @@
+"""Tracking experts without RL: receding-horizon iLQR in MuJoCo around each reference."""

@@ -1,0 +1,186 @@
+"""Receding-horizon iLQR that tracks a reference with the position-controlled humanoid.
+
+State ``x = (qpos, qvel, act)``, differenced in the tangent space (``nx = 2 nv + na``); control
+``u``: the 56 actuator commands in [-1, 1], one per control step (6 physics steps). Dynamics
+derivatives come from ``mjd_transitionFD`` at every physics step, chained over the 6 substeps.
+The cost is quadratic (Gauss-Newton) in the deviation from the reference and in the control's
+deviation from the feed-forward nominal; controls at their bounds are held (their rows are
+dropped from the backward pass, as in box-DDP). Weights follow what worked on this machine
+(shared experts notes, third probe) and are configurable.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from npmp_studio.humanoid import CONTROL_DT_S, PHYSICS_DT_S, Humanoid
+
+
+@dataclass(frozen=True)
+class ILQRConfig:
+    horizon: int = 16
+    """Control steps (0.48 s)."""
+    iterations_per_step: int = 2
+    root_horizontal: float = 30.0
+    root_height: float = 300.0
+    root_orientation: float = 100.0
+    joints: float = 3.0
+    root_linear_velocity: float = 10.0
+    root_angular_velocity: float = 0.3
+    joint_velocities: float = 0.01
+    control: float = 0.3
+    """Weight of the control's deviation from the feed-forward nominal."""
+    terminal_factor: float = 3.0
+    regularisation: float = 1e-3
+    fd_eps: float = 1e-6
+
+
+class Tracker:
+    """iLQR over a reference ``qpos (T, nq)``, ``qvel (T, nv)``, feed-forward ``ctrl (T, nu)``."""
+
+    def __init__(self, body: Humanoid, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
+                 acts: np.ndarray, config: ILQRConfig = ILQRConfig()):
+        self.body, self.config = body, config
+        self.model = copy.deepcopy(body.model)
+        self.data = mujoco.MjData(self.model)
+        self.ref_qpos, self.ref_qvel, self.ref_ctrl, self.ref_act = qpos, qvel, ctrl, acts
+        self.nv, self.na, self.nu = self.model.nv, self.model.na, self.model.nu
+        self.nx = 2 * self.nv + self.na
+        self.substeps = int(round(CONTROL_DT_S / PHYSICS_DT_S))
+        weights = np.zeros(self.nx)
+        weights[0:2] = config.root_horizontal
+        weights[2] = config.root_height
+        weights[3:6] = config.root_orientation
+        weights[6 : self.nv] = config.joints
+        weights[self.nv : self.nv + 3] = config.root_linear_velocity
+        weights[self.nv + 3 : self.nv + 6] = config.root_angular_velocity
+        weights[self.nv + 6 : 2 * self.nv] = config.joint_velocities
+        self.state_weights = weights
+        self._a = np.zeros((self.nx, self.nx))
+        self._b = np.zeros((self.nx, self.nu))
+
+    # -- state helpers -------------------------------------------------------------------
+    def _set(self, state: np.ndarray) -> None:
+        nq = self.model.nq
+        self.data.qpos[:] = state[:nq]
+        self.data.qvel[:] = state[nq : nq + self.nv]
+        self.data.act[:] = state[nq + self.nv :]
+
+    def _get(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos, self.data.qvel, self.data.act])
+
+    def deviation(self, state: np.ndarray, k: int) -> np.ndarray:
+        """(nx,) state minus the reference at frame ``k`` (tangent space)."""
+        nq = self.model.nq
+        k = min(k, len(self.ref_qpos) - 1)
+        dq = np.zeros(self.nv)
+        mujoco.mj_differentiatePos(self.model, dq, 1.0, self.ref_qpos[k], state[:nq])
+        return np.concatenate([dq, state[nq : nq + self.nv] - self.ref_qvel[k], state[nq + self.nv :] - self.ref_act[k]])
+
+    def step(self, state: np.ndarray, control: np.ndarray, linearise: bool):
+        """One control step from ``state``; with ``linearise`` also its (A, B)."""
+        self._set(state)
+        self.data.ctrl[:] = control
+        if not linearise:
+            mujoco.mj_step(self.model, self.data, self.substeps)
+            return self._get(), None, None
+        a_total, b_total = np.eye(self.nx), np.zeros((self.nx, self.nu))
+        for _ in range(self.substeps):
+            mujoco.mjd_transitionFD(self.model, self.data, self.config.fd_eps, 0, self._a, self._b, None, None)
+            a_total = self._a @ a_total
+            b_total = self._a @ b_total + self._b
+            mujoco.mj_step(self.model, self.data)
+        return self._get(), a_total, b_total
+
+    # -- cost ------------------------------------------------------------------------------
+    def _cost_terms(self, state, control, k, terminal=False):
+        dx = self.deviation(state, k)
+        factor = self.config.terminal_factor if terminal else 1.0
+        w = self.state_weights * factor
+        cost = 0.5 * dx @ (w * dx)
+        lx, lxx = w * dx, np.diag(w)
+        if control is None:
+            return cost, lx, lxx, None, None
+        du = control - self.ref_ctrl[min(k, len(self.ref_ctrl) - 1)]
+        cost += 0.5 * self.config.control * du @ du
+        return cost, lx, lxx, self.config.control * du, self.config.control * np.eye(self.nu)
+
+    def rollout(self, state, controls, k0, linearise):
+        states, a_list, b_list, cost = [state], [], [], 0.0
+        for t, u in enumerate(controls):
+            c, *_ = self._cost_terms(states[-1], u, k0 + t)
+            cost += c
+            nxt, a, b = self.step(states[-1], u, linearise)
+            states.append(nxt)
+            a_list.append(a)
+            b_list.append(b)
+        cost += self._cost_terms(states[-1], None, k0 + len(controls), terminal=True)[0]
+        return states, a_list, b_list, cost
+
+    # -- iLQR ------------------------------------------------------------------------------
+    def optimise(self, state, controls, k0):
+        """Improve ``controls (H, nu)`` from ``state`` at reference frame ``k0``.
+
+        Returns the new controls, the first step's feedback gain ``(nu, nx)`` and the cost.
+        """
+        cfg = self.config
+        states, a_list, b_list, cost = self.rollout(state, controls, k0, True)
+        gain0 = np.zeros((self.nu, self.nx))
+        for _ in range(cfg.iterations_per_step):
+            horizon = len(controls)
+            _, vx, vxx, _, _ = self._cost_terms(states[-1], None, k0 + horizon, terminal=True)
+            ks, gains = [None] * horizon, [None] * horizon
+            for t in range(horizon - 1, -1, -1):
+                _, lx, lxx, lu, luu = self._cost_terms(states[t], controls[t], k0 + t)
+                a, b = a_list[t], b_list[t]
+                qx = lx + a.T @ vx
+                qu = lu + b.T @ vx
+                qxx = lxx + a.T @ vxx @ a
+                quu = luu + b.T @ vxx @ b + cfg.regularisation * np.eye(self.nu)
+                qux = b.T @ vxx @ a
+                u = controls[t]
+                clamped = ((u >= 1.0 - 1e-6) & (qu < 0)) | ((u <= -1.0 + 1e-6) & (qu > 0))
+                free = ~clamped
+                k = np.zeros(self.nu)
+                gain = np.zeros((self.nu, self.nx))
+                if free.any():
+                    quu_free = quu[np.ix_(free, free)]
+                    k[free] = -np.linalg.solve(quu_free, qu[free])
+                    gain[free] = -np.linalg.solve(quu_free, qux[free])
+                ks[t], gains[t] = k, gain
+                vx = qx + gain.T @ quu @ k + gain.T @ qu + qux.T @ k
+                vxx = qxx + gain.T @ quu @ gain + gain.T @ qux + qux.T @ gain
+                vxx = 0.5 * (vxx + vxx.T)
+            improved = False
+            for alpha in (1.0, 0.5, 0.25, 0.1):
+                new_controls = np.zeros_like(controls)
+                x = state
+                new_cost = 0.0
+                new_states = [state]
+                for t in range(horizon):
+                    dx = self._difference(x, states[t])
+                    u = np.clip(controls[t] + alpha * ks[t] + gains[t] @ dx, -1.0, 1.0)
+                    new_controls[t] = u
+                    new_cost += self._cost_terms(x, u, k0 + t)[0]
+                    x, _, _ = self.step(x, u, False)
+                    new_states.append(x)
+                new_cost += self._cost_terms(x, None, k0 + horizon, terminal=True)[0]
+                if new_cost < cost:
+                    controls, cost, improved = new_controls, new_cost, True
+                    gain0 = gains[0]
+                    break
+            if not improved:
+                break
+            states, a_list, b_list, cost = self.rollout(state, controls, k0, True)
+        return controls, gain0, cost
+
+    def _difference(self, x, y):
+        """x - y in the tangent space."""
+        nq = self.model.nq
+        dq = np.zeros(self.nv)
+        mujoco.mj_differentiatePos(self.model, dq, 1.0, y[:nq], x[:nq])
+        return np.concatenate([dq, x[nq:] - y[nq:]])

@@ -1,0 +1,118 @@
+"""Run the receding-horizon iLQR tracker on one clip of the references library, in physics.
+
+The expert's nominal is what it executed: states ``s*_t``, controls ``a*_t``, and the first-step
+feedback gain of each MPC solve ``K_t``. The environment is :class:`npmp_studio.sim.TrackingEnv`
+(dm_control's reward and termination), with no force on the root.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.experts.ilqr import ILQRConfig, Tracker
+from npmp_studio.humanoid import CONTROL_DT_S, PHYSICS_DT_S, load_humanoid
+from npmp_studio.references.dynamics import accelerations
+from npmp_studio.sim import ReferenceFeatures, TrackingEnv
+
+
+@dataclass
+class ExpertRun:
+    clip: str
+    states: np.ndarray
+    """(S + 1, nq + nv + na) executed states."""
+    controls: np.ndarray
+    """(S, nu) executed controls."""
+    gains: np.ndarray
+    """(S, nu, nx) first-step iLQR gains."""
+    rewards: np.ndarray
+    """(S,) dm_control comic rewards."""
+    survived_steps: int
+    clip_steps: int
+    wall_s: float
+
+    @property
+    def normalized_length(self) -> float:
+        return self.survived_steps / max(self.clip_steps, 1)
+
+
+def filter_activations(ctrl: np.ndarray, act0: np.ndarray) -> np.ndarray:
+    """(T, na) activations the actuators' filter reaches at each frame under ``ctrl``."""
+    retain = (1.0 - PHYSICS_DT_S / load_humanoid().model.actuator_dynprm[0, 0]) ** int(round(CONTROL_DT_S / PHYSICS_DT_S))
+    acts = np.zeros_like(ctrl)
+    act = act0.copy()
+    for t in range(len(ctrl)):
+        acts[t] = act
+        act = ctrl[t] + (act - ctrl[t]) * retain
+    return acts
+
+
+def run_expert(
+    reference: ReferenceTrajectory,
+    ctrl: np.ndarray,
+    act0: np.ndarray,
+    config: ILQRConfig = ILQRConfig(),
+    *,
+    max_steps: int | None = None,
+    progress=None,
+) -> ExpertRun:
+    """MPC from the clip's first frame until the episode ends or tracking fails."""
+    body = load_humanoid()
+    qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
+    acts = filter_activations(ctrl, act0)
+    tracker = Tracker(body, reference.qpos, qvel, ctrl, acts, config)
+    env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
+    env.reset(0)
+    env.data.act[:] = act0  # start the servos where the nominal has them
+    mujoco.mj_forward(env.model, env.data)
+    steps = reference.num_frames - 1 if max_steps is None else min(max_steps, reference.num_frames - 1)
+    horizon = config.horizon
+    plan = np.array([ctrl[min(k, len(ctrl) - 1)] for k in range(horizon)])
+    states, controls, gains, rewards = [], [], [], []
+    start = time.perf_counter()
+    survived = 0
+    for t in range(steps):
+        state = np.concatenate([env.data.qpos, env.data.qvel, env.data.act])
+        plan, gain, _ = tracker.optimise(state, plan, t)
+        states.append(state)
+        controls.append(plan[0].copy())
+        gains.append(gain)
+        result = env.step(plan[0])
+        rewards.append(result.reward)
+        if progress is not None:
+            progress(t, result)
+        if result.failed:
+            break
+        survived = t + 1
+        if result.done:
+            break
+        plan = np.vstack([plan[1:], ctrl[min(t + horizon, len(ctrl) - 1)]])
+    states.append(np.concatenate([env.data.qpos, env.data.qvel, env.data.act]))
+    return ExpertRun(
+        clip=reference.name,
+        states=np.array(states),
+        controls=np.array(controls),
+        gains=np.array(gains),
+        rewards=np.array(rewards),
+        survived_steps=survived,
+        clip_steps=steps,
+        wall_s=time.perf_counter() - start,
+    )
+
+
+def raw_feedforward(reference: ReferenceTrajectory):
+    """Feed-forward of a reference that has not been through the references stage (for
+    comparisons): its own contact labels and inverse dynamics."""
+    from npmp_studio.references.contacts import label_contacts, track_parts
+    from npmp_studio.references.dynamics import inverse_dynamics
+    from npmp_studio.references.feedforward import feedforward
+
+    body = load_humanoid()
+    labels = label_contacts(track_parts(body, reference.qpos, reference.dt_s), reference.dt_s)
+    nominal = feedforward(body, reference.qpos, inverse_dynamics(body, reference.qpos, reference.dt_s, labels).joint_torque_nm)
+    return nominal.ctrl, nominal.act0
+
