@@ -7,9 +7,9 @@ import pytest
 
 from conftest import require_data
 from npmp_studio.experts.ilqr import ILQRConfig, Tracker
-from npmp_studio.experts.mpc import filter_activations
 from npmp_studio.humanoid import load_humanoid
 from npmp_studio.references.dynamics import accelerations
+from npmp_studio.references.feedforward import activations
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def tracker():
     ctrl, act0 = extras["ctrl"].astype(float), extras["act0"].astype(float)
     body = load_humanoid()
     qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
-    acts = filter_activations(ctrl, act0)
+    acts = activations(body, ctrl, act0)
     config = ILQRConfig(horizon=4, iterations_per_step=1)
     state = np.concatenate([reference.qpos[0], qvel[0], act0])
     return Tracker(body, reference.qpos, qvel, ctrl, acts, config), state, ctrl

@@ -15,8 +15,9 @@ import numpy as np
 
 from npmp_studio.clips.trajectory import ReferenceTrajectory
 from npmp_studio.experts.ilqr import ILQRConfig, Tracker
-from npmp_studio.humanoid import CONTROL_DT_S, PHYSICS_DT_S, load_humanoid
+from npmp_studio.humanoid import load_humanoid
 from npmp_studio.references.dynamics import accelerations
+from npmp_studio.references.feedforward import activations
 from npmp_studio.sim import ReferenceFeatures, TrackingEnv
 
 
@@ -40,17 +41,6 @@ class ExpertRun:
         return self.survived_steps / max(self.clip_steps, 1)
 
 
-def filter_activations(ctrl: np.ndarray, act0: np.ndarray) -> np.ndarray:
-    """(T, na) activations the actuators' filter reaches at each frame under ``ctrl``."""
-    retain = (1.0 - PHYSICS_DT_S / load_humanoid().model.actuator_dynprm[0, 0]) ** int(round(CONTROL_DT_S / PHYSICS_DT_S))
-    acts = np.zeros_like(ctrl)
-    act = act0.copy()
-    for t in range(len(ctrl)):
-        acts[t] = act
-        act = ctrl[t] + (act - ctrl[t]) * retain
-    return acts
-
-
 def run_expert(
     reference: ReferenceTrajectory,
     ctrl: np.ndarray,
@@ -63,7 +53,7 @@ def run_expert(
     """MPC from the clip's first frame until the episode ends or tracking fails."""
     body = load_humanoid()
     qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
-    acts = filter_activations(ctrl, act0)
+    acts = activations(body, ctrl, act0)
     tracker = Tracker(body, reference.qpos, qvel, ctrl, acts, config)
     env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
     env.reset(0)

@@ -36,17 +36,33 @@ def servo_parameters(body: Humanoid) -> tuple[np.ndarray, np.ndarray, np.ndarray
             -model.actuator_biasprm[:, 1].copy(), model.actuator_dynprm[:, 0].copy())
 
 
+def filter_retention(body: Humanoid) -> np.ndarray:
+    """(56,) share of an activation's distance to its control left after one control step."""
+    tau = body.model.actuator_dynprm[:, 0]
+    return (1.0 - PHYSICS_DT_S / tau) ** int(round(CONTROL_DT_S / PHYSICS_DT_S))
+
+
+def activations(body: Humanoid, ctrl: np.ndarray, act0: np.ndarray) -> np.ndarray:
+    """(T, 56) activations at each frame when ``ctrl (T, 56)`` is applied from ``act0``."""
+    retain = filter_retention(body)
+    out = np.zeros_like(ctrl)
+    act = act0.copy()
+    for t in range(len(ctrl)):
+        out[t] = act
+        act = ctrl[t] + (act - ctrl[t]) * retain
+    return out
+
+
 def feedforward(body: Humanoid, qpos: np.ndarray, joint_torque_nm: np.ndarray) -> FeedForward:
     """Controls realising ``joint_torque_nm (T, 56)`` (mocap joint order) along ``qpos (T, nq)``."""
-    gain, bias0, kp, tau = servo_parameters(body)
+    gain, bias0, kp, _ = servo_parameters(body)
     joint_of = body.actuator_joint_index
     angles = qpos[:, body.joint_qpos_adr][:, joint_of]  # (T, 56) actuator order
     torque = joint_torque_nm[:, joint_of]
     limit = body.model.actuator_forcerange[:, 1]
     target = angles + np.clip(torque, -limit, limit) / kp
     wanted_act = (kp * target - bias0) / gain
-    substeps = int(round(CONTROL_DT_S / PHYSICS_DT_S))
-    retain = (1.0 - PHYSICS_DT_S / tau) ** substeps  # activation kept over one control step
+    retain = filter_retention(body)
     num_frames = len(qpos)
     ctrl = np.zeros((num_frames, len(gain)))
     act = np.clip(wanted_act[0], -1.0, 1.0)
