@@ -111,9 +111,9 @@ class _Problem:
         rows_r, cols_r, vals_r, residual = [], [], [], []
         row = 0
 
-        def add_block(block, frame_cols, force_cols=None, force_block=None):
+        def add_block(r_count, frame_cols, force_cols=None, force_block=None):
+            """Register ``r_count`` residual rows and their Jacobian blocks (per frame, forces)."""
             nonlocal row
-            r_count = block[0].shape[0] if isinstance(block, list) else block.shape[0]
             if with_jacobian:
                 for frame, matrix in frame_cols:
                     rr, cc = np.nonzero(matrix)
@@ -154,7 +154,7 @@ class _Problem:
                 supplied = basis @ lam
                 root = (needed[:6] - supplied[:6]) / config.root_n
                 residual.append(root)
-                add_block(root[:, None] if False else np.zeros((6, 1)),
+                add_block(6,
                           [(f, m[:6] / config.root_n) for f, m in by_frame.items()] if with_jacobian else [],
                           self.force_offsets[t], -basis[:6] / config.root_n if with_jacobian else None)
                 # Torque-limit rows (hinge, active where violated).
@@ -166,7 +166,7 @@ class _Problem:
                     sign = np.sign(torque[active])[:, None]
                     scale = 1.0 / (config.torque_excess * self.limits[active])[:, None]
                     residual.append(excess[active] * scale[:, 0])
-                    add_block(np.zeros((active.size, 1)),
+                    add_block(active.size,
                               [(f, sign * scale * m[6:][active]) for f, m in by_frame.items()] if with_jacobian else [],
                               self.force_offsets[t], -sign * scale * basis[6:][active] if with_jacobian else None)
             # Keypoints and sole points (depend on this frame only).
@@ -184,23 +184,23 @@ class _Problem:
                 kin_res.append((bottom - target) / config.contact_m)
             kin = np.concatenate(kin_res)
             residual.append(kin)
-            add_block(np.zeros((kin.size, 1)), [(t, np.concatenate(kin_jac))] if with_jacobian else [])
+            add_block(kin.size, [(t, np.concatenate(kin_jac))] if with_jacobian else [])
             # Force regularisation.
             if lam.size:
                 residual.append(config.force_regularisation * lam)
-                add_block(np.zeros((lam.size, 1)), [], self.force_offsets[t],
+                add_block(lam.size, [], self.force_offsets[t],
                           config.force_regularisation * np.eye(lam.size) if with_jacobian else None)
         # Smoothness (second differences in the tangent space) and posture.
         second = (forward[1:] - forward[:-1]) * dt / config.smooth  # per frame^2
         for t in range(1, T - 1):
             residual.append(second[t - 1])
             eye = np.eye(nv) / config.smooth
-            add_block(np.zeros((nv, 1)), [(t - 1, eye), (t, -2 * eye), (t + 1, eye)] if with_jacobian else [])
+            add_block(nv, [(t - 1, eye), (t, -2 * eye), (t + 1, eye)] if with_jacobian else [])
         deviation = np.zeros(nv)
         for t in range(T):
             mujoco.mj_differentiatePos(self.model, deviation, 1.0, self.reference[t], qpos[t])
             residual.append(deviation[6:] / config.posture_rad)
-            add_block(np.zeros((nv - 6, 1)), [(t, np.eye(nv)[6:] / config.posture_rad)] if with_jacobian else [])
+            add_block(nv - 6, [(t, np.eye(nv)[6:] / config.posture_rad)] if with_jacobian else [])
         r = np.concatenate(residual)
         if not with_jacobian:
             return r, None
