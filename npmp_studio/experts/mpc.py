@@ -59,7 +59,9 @@ def run_expert(
     env.reset(0)
     env.data.act[:] = act0  # start the servos where the nominal has them
     mujoco.mj_forward(env.model, env.data)
-    steps = reference.num_frames - 1 if max_steps is None else min(max_steps, reference.num_frames - 1)
+    # The episode ends where the reference runs out of the 5 future frames the encoder sees
+    # (dm_control's ``last_step``), a few frames before the clip's end.
+    steps = env.last_step if max_steps is None else min(max_steps, env.last_step)
     horizon = config.horizon
     plan = np.array([ctrl[min(k, len(ctrl) - 1)] for k in range(horizon)])
     states, controls, gains, rewards = [], [], [], []
