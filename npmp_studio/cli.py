@@ -96,6 +96,41 @@ def references(
     return 0
 
 
+def experts(
+    library: Path = DEFAULT_REFERENCES,
+    category: tuple[str, ...] = ("walk", "run"),
+    clip: tuple[str, ...] = (),
+    workers: int = 1,
+    work_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
+) -> int:
+    """Tracking experts (iLQR MPC, TVLQR feedback, noise evaluation) for clips of the
+    references library; resumable; writes assets/experts.json and assets/experts/<clip>.npz.
+
+    Args:
+        library: References library (from ``npmp-studio references``).
+        category: Clip categories to cover (ignored when --clip is given).
+        clip: Only these clips.
+        workers: Worker processes.
+        work_dir: Per-clip results; a killed run resumes from here.
+    """
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.stage import build_experts
+
+    if workers < 1:
+        print("npmp-studio experts: --workers must be at least 1", file=sys.stderr)
+        return 2
+    infos = ClipLibrary(library).infos()
+    names = list(clip) or [info.name for info in infos if info.category in category]
+    unknown = sorted(set(clip) - {info.name for info in infos})
+    if unknown:
+        print(f"npmp-studio experts: {library} has no clips {unknown}", file=sys.stderr)
+        return 2
+    assets = DEFAULT_REFERENCES.parent
+    records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names, workers=workers)
+    print(f"{len(records)} experts in {assets / 'experts.json'}")
+    return 0
+
+
 def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser) on the library.
 
@@ -110,7 +145,13 @@ def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 80
     return 0
 
 
-COMMANDS = {"import": import_clips, "build-library": build_library, "references": references, "app": app}
+COMMANDS = {
+    "import": import_clips,
+    "build-library": build_library,
+    "references": references,
+    "experts": experts,
+    "app": app,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

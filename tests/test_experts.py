@@ -50,3 +50,27 @@ def test_one_solve_lowers_the_tracking_cost(tracker):
     assert after <= before
     assert improved.shape == plan.shape and np.all(np.abs(improved) <= 1.0)
     assert gain.shape == (56, solver.nx)
+
+
+def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
+    require_data()
+    import json
+
+    from npmp_studio.experts.stage import ExpertConfig, build_experts
+    from npmp_studio.facade import DEFAULT_REFERENCES
+
+    config = ExpertConfig(mpc=ILQRConfig(horizon=2, iterations_per_step=1), rollouts=2, max_steps=4)
+    work = tmp_path / "work"
+    records = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                            names=["deepmimic_jog"], config=config, progress=False)
+    [record] = records
+    assert record["clip"] == "deepmimic_jog" and record["category"] == "run"
+    assert 0.0 <= record["normalized_length"] <= 1.0
+    assert set(record["noise"]) == set(record["open_loop"]) == {"0.05", "0.1"}
+    assert json.loads((tmp_path / "experts.json").read_text()) == records
+    with np.load(tmp_path / "nominal" / "deepmimic_jog.npz") as nominal:
+        assert nominal["controls"].dtype == np.float16 and nominal["states"].shape[0] == nominal["controls"].shape[0] + 1
+    cached = (work / "deepmimic_jog.npz").stat().st_mtime_ns
+    build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                  names=["deepmimic_jog"], config=config, progress=False)
+    assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached

@@ -1,0 +1,120 @@
+"""The expert's time-indexed feedback law around what the MPC executed, and its evaluation.
+
+``mu_E(s, t) = a*_t - K_t (s - s*_t)``: ``s*_t, a*_t`` the MPC's executed states and controls,
+``K_t`` a time-varying LQR gain from the dynamics linearised along them (``mjd_transitionFD``
+chained over the substeps). This is the policy that is evaluated under action noise, rolled
+out for the BC data and differentiated for LFPC (``J_t = -K_t``).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.humanoid import CONTROL_DT_S, PHYSICS_DT_S, Humanoid, load_humanoid
+from npmp_studio.sim import ReferenceFeatures, TrackingEnv
+
+
+@dataclass(frozen=True)
+class FeedbackConfig:
+    """LQR weights on the tangent-space state (qpos, qvel, act) and on the controls.
+
+    Low state weights gave the best gains in the shared notes' probe."""
+
+    position: float = 1.0
+    orientation: float = 1.0
+    joints: float = 0.3
+    velocity: float = 0.01
+    control: float = 1.0
+
+
+def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6):
+    """(S, nx, nx) and (S, nx, nu) control-step Jacobians along an executed trajectory."""
+    model = copy.deepcopy(body.model)
+    data = mujoco.MjData(model)
+    nq, nv, na, nu = model.nq, model.nv, model.na, model.nu
+    nx = 2 * nv + na
+    substeps = int(round(CONTROL_DT_S / PHYSICS_DT_S))
+    a_step, b_step = np.zeros((nx, nx)), np.zeros((nx, nu))
+    a_out, b_out = np.zeros((len(controls), nx, nx)), np.zeros((len(controls), nx, nu))
+    for t, control in enumerate(controls):
+        data.qpos[:], data.qvel[:], data.act[:] = states[t, :nq], states[t, nq : nq + nv], states[t, nq + nv :]
+        data.ctrl[:] = control
+        a_total, b_total = np.eye(nx), np.zeros((nx, nu))
+        for _ in range(substeps):
+            mujoco.mjd_transitionFD(model, data, eps, 0, a_step, b_step, None, None)
+            a_total = a_step @ a_total
+            b_total = a_step @ b_total + b_step
+            mujoco.mj_step(model, data)
+        a_out[t], b_out[t] = a_total, b_total
+    return a_out, b_out
+
+
+def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig()) -> np.ndarray:
+    """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion."""
+    nv = body.nv
+    weights = np.zeros(a.shape[1])
+    weights[0:3] = config.position
+    weights[3:6] = config.orientation
+    weights[6:nv] = config.joints
+    weights[nv : 2 * nv] = config.velocity
+    q, r = np.diag(weights), config.control * np.eye(b.shape[2])
+    p = q.copy()
+    gains = np.zeros((len(a), b.shape[2], a.shape[1]))
+    for t in range(len(a) - 1, -1, -1):
+        gains[t] = np.linalg.solve(r + b[t].T @ p @ b[t], b[t].T @ p @ a[t])
+        p = q + a[t].T @ p @ (a[t] - b[t] @ gains[t])
+        p = 0.5 * (p + p.T)
+    return gains
+
+
+@dataclass
+class FeedbackPolicy:
+    states: np.ndarray
+    controls: np.ndarray
+    gains: np.ndarray
+
+    def action(self, model: mujoco.MjModel, data: mujoco.MjData, t: int) -> np.ndarray:
+        """``a*_t - K_t (s - s*_t)``, clipped to [-1, 1]."""
+        nq, nv = model.nq, model.nv
+        dq = np.zeros(nv)
+        mujoco.mj_differentiatePos(model, dq, 1.0, self.states[t, :nq], data.qpos)
+        deviation = np.concatenate([dq, data.qvel - self.states[t, nq : nq + nv], data.act - self.states[t, nq + nv :]])
+        return np.clip(self.controls[t] - self.gains[t] @ deviation, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class NoiseResult:
+    fall_rate: float
+    mean_reward: float
+    normalized_length: float
+
+
+def evaluate(reference: ReferenceTrajectory, policy: FeedbackPolicy | None, controls: np.ndarray, start_state: np.ndarray,
+             noise_std: float, rollouts: int, seed: int = 0, feedback: bool = True) -> NoiseResult:
+    """Roll out the feedback policy (or the open-loop controls) under i.i.d. action noise."""
+    body = load_humanoid()
+    env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
+    nq, nv = body.nq, body.nv
+    falls, rewards, lengths = 0, [], []
+    steps = min(len(controls), env.last_step)
+    for k in range(rollouts):
+        rng = np.random.default_rng(seed + k)
+        env.reset(0)
+        env.data.qpos[:], env.data.qvel[:], env.data.act[:] = start_state[:nq], start_state[nq : nq + nv], start_state[nq + nv :]
+        mujoco.mj_forward(env.model, env.data)
+        survived = 0
+        for t in range(steps):
+            action = policy.action(env.model, env.data, t) if feedback else controls[t]
+            result = env.step(np.clip(action + noise_std * rng.standard_normal(len(action)), -1.0, 1.0))
+            rewards.append(result.reward)
+            if result.failed:
+                falls += 1
+                break
+            survived = t + 1
+        lengths.append(survived / steps)
+    return NoiseResult(falls / rollouts, float(np.mean(rewards)), float(np.mean(lengths)))
