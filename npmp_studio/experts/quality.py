@@ -1,0 +1,48 @@
+"""The experts' table for docs/RESULTS.md: ``python -m npmp_studio.experts.quality assets/experts.json``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+LOCOMOTION = ("walk", "run")
+
+
+def quality_markdown(records: list[dict]) -> str:
+    lines = [
+        "| clip | category | normalised length (MPC, no noise) | mean comic reward | fall rate / reward, noise 0.05: expert vs open loop "
+        "| noise 0.1: expert vs open loop | MPC wall s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(records, key=lambda r: r["clip"]):
+        n, o = r["noise"], r["open_loop"]
+        lines.append(
+            f"| {r['clip']} | {r['category']} | {r['normalized_length']:.2f} | {r['mean_reward']:.3f} "
+            f"| {n['0.05']['fall_rate']:.0%} / {n['0.05']['mean_reward']:.2f} vs {o['0.05']['fall_rate']:.0%} / {o['0.05']['mean_reward']:.2f} "
+            f"| {n['0.1']['fall_rate']:.0%} / {n['0.1']['mean_reward']:.2f} vs {o['0.1']['fall_rate']:.0%} / {o['0.1']['mean_reward']:.2f} "
+            f"| {r['mpc_wall_s']:.0f} |"
+        )
+    loco = [r for r in records if r["category"] in LOCOMOTION]
+    whole = sum(r["normalized_length"] >= 1.0 for r in loco)
+    robust_05 = sum(r["normalized_length"] >= 1.0 and r["noise"]["0.05"]["fall_rate"] == 0.0 for r in loco)
+    robust_10 = sum(r["normalized_length"] >= 1.0 and r["noise"]["0.1"]["fall_rate"] == 0.0 for r in loco)
+    mean_fall = lambda key, level: sum(r[key][level]["fall_rate"] for r in loco) / max(len(loco), 1)  # noqa: E731
+    summary = [
+        f"- Locomotion experts so far: {len(loco)}; MPC survives the whole episode: {whole}/{len(loco)}; the feedback "
+        f"policy never falls in 20 rollouts at noise 0.05: {robust_05}/{len(loco)}, at 0.1: {robust_10}/{len(loco)}.",
+        f"- Mean fall rate, expert vs open loop: noise 0.05 {mean_fall('noise', '0.05'):.0%} vs {mean_fall('open_loop', '0.05'):.0%}; "
+        f"noise 0.1 {mean_fall('noise', '0.1'):.0%} vs {mean_fall('open_loop', '0.1'):.0%}.",
+    ]
+    return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    path = Path(argv[0]) if argv else Path("assets/experts.json")
+    print(quality_markdown(json.loads(path.read_text())))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
