@@ -54,6 +54,24 @@ def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: flo
     return a_out, b_out
 
 
+def sanitise_jacobians(a: np.ndarray, b: np.ndarray, factor: float = 5.0) -> tuple[np.ndarray, np.ndarray, int]:
+    """Replace the steps whose finite-difference Jacobian straddled a contact change.
+
+    A perturbation of 1e-6 that makes or breaks a contact inside the 6 substeps gives entries of
+    1e4-1e6 (a regular step peaks near 100); one such step made the Riccati recursion hand out
+    gains of 4e4 and the policy fell under any noise. A step whose peak ``|A|`` exceeds
+    ``factor`` times the trajectory's median peak takes the nearest regular step's (A, B).
+    Returns the cleaned copies and how many steps were replaced."""
+    peak = np.abs(a).max(axis=(1, 2))
+    regular = peak <= factor * np.median(peak)
+    kept = np.flatnonzero(regular)
+    a, b = a.copy(), b.copy()
+    for t in np.flatnonzero(~regular):
+        nearest = kept[np.argmin(np.abs(kept - t))]
+        a[t], b[t] = a[nearest], b[nearest]
+    return a, b, int((~regular).sum())
+
+
 def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig()) -> np.ndarray:
     """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion."""
     nv = body.nv

@@ -320,6 +320,20 @@ class TrackingEnv:
         bias1 = self.model.actuator_biasprm[:, 1]
         return np.clip((-bias1 * target - bias0) / gain, -1.0, 1.0)
 
+    def place(self, qpos: np.ndarray, qvel: np.ndarray, act: np.ndarray, time_step: int, last_control: np.ndarray) -> None:
+        """Put the walker in a given state at clip step ``time_step`` as if it had just been
+        stepped there with ``last_control`` (the controls feed the actuator-force, touch and
+        torque features): the expert datasets observe perturbed and nominal states this way."""
+        if not 0 <= time_step < self.last_step:
+            raise ValueError(f"clip {self.reference.name}: time step {time_step} outside [0, {self.last_step})")
+        self.data.qpos[:], self.data.qvel[:], self.data.act[:] = qpos, qvel, act
+        np.minimum(np.maximum(last_control, -1.0), 1.0, out=self.data.ctrl)
+        mujoco.mj_step1(self.model, self.data)
+        self._bad_qacc = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._time_step = time_step
+        self._observation = None
+        self._acceleration_current = False
+
     def get_state(self) -> SimState:
         state = np.empty(self._state_size)
         mujoco.mj_getState(self.model, self.data, state, _STATE_SPEC)
