@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
 from npmp_studio.errors import NpmpStudioError
-from npmp_studio.facade import DEFAULT_LIBRARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, LibraryBuildConfig, Studio
+from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_LIBRARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, LibraryBuildConfig, Studio
 
 
 def import_clips(
@@ -131,6 +131,164 @@ def experts(
     return 0
 
 
+def rollouts(
+    library: Path = DEFAULT_REFERENCES,
+    clip: tuple[str, ...] = (),
+    experts_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
+    out: Path = DEFAULT_REFERENCES_WORK.parent / "datasets",
+    rollouts: int = 100,
+    noise: float = 0.1,
+    perturbations: int = 8,
+    seed: int = 0,
+    workers: int = 1,
+) -> int:
+    """Expert datasets: noisy rollouts for behavioural cloning and LFPC data (nominal, Jacobians,
+    perturbed copies), one HDF5 file per expert and kind under OUT; resumable.
+
+    Args:
+        library: References library the experts were made on.
+        clip: Only these clips (default: every working expert).
+        experts_dir: The experts' work folder (``npmp-studio experts``).
+        out: Where bc/<clip>.h5 and lfpc/<clip>.h5 go.
+        rollouts: Noisy rollouts per expert (half from the clip start, half from random steps).
+        noise: Action noise std of the rollouts.
+        perturbations: Perturbed copies of each nominal for LFPC.
+        seed: Base seed.
+        workers: Worker processes.
+    """
+    from npmp_studio.datasets.bc import RolloutConfig
+    from npmp_studio.datasets.lfpc import LFPCConfig
+    from npmp_studio.datasets.stage import DatasetConfig, build_datasets
+
+    problems = [m for ok, m in ((rollouts >= 1, "--rollouts must be at least 1"), (noise >= 0, "--noise must be >= 0"),
+                                (perturbations >= 1, "--perturbations must be at least 1"), (workers >= 1, "--workers must be at least 1")) if not ok]
+    if problems:
+        print(f"npmp-studio rollouts: {'; '.join(problems)}", file=sys.stderr)
+        return 2
+    config = DatasetConfig(RolloutConfig(rollouts=rollouts, noise_std=noise, seed=seed), LFPCConfig(perturbations=perturbations, seed=seed))
+    try:
+        done, broken = build_datasets(library, experts_dir, out, names=list(clip) or None, config=config, workers=workers)
+    except FileNotFoundError as error:
+        print(f"npmp-studio rollouts: {error}", file=sys.stderr)
+        return 2
+    print(f"datasets for {len(done)} experts in {out}" + (f"; skipped (expert did not finish its clip): {broken}" if broken else ""))
+    return 0
+
+
+def train(
+    config: Path | None = None,
+    preset: Literal["auto", "paper", "cpu"] = "auto",
+    dataset: Path = DEFAULT_REFERENCES_WORK.parent / "datasets",
+    run_dir: Path = DEFAULT_REFERENCES_WORK.parent / "train" / "default",
+    objective: Literal["bc", "lfpc"] | None = None,
+    beta: float | None = None,
+    latent_size: int | None = None,
+    alpha: float | None = None,
+    steps: int | None = None,
+    seed: int | None = None,
+    clip: tuple[str, ...] = (),
+) -> int:
+    """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
+
+    Args:
+        config: JSON training configuration (``TrainConfig`` fields; ``config.json`` of a run).
+        preset: Base settings when no --config: the paper's, or the CPU ones measured on 2 cores
+            (batch 64, width 512); ``auto``: the paper's on CUDA, else the CPU ones.
+        dataset: Folder written by ``npmp-studio rollouts``.
+        run_dir: Checkpoints, model.pt, TensorBoard logs.
+        objective: bc (noisy rollouts) or lfpc (nominal + Jacobians).
+        beta: KL weight.
+        latent_size: Latent dimension.
+        alpha: AR(1) prior coefficient.
+        steps: Gradient steps.
+        seed: Seed of sampling and initialisation.
+        clip: Train on these clips only (default: the training split).
+    """
+    import dataclasses
+
+    import torch
+
+    from npmp_studio.model.config import TrainConfig
+    from npmp_studio.model.config import preset as named_preset
+    from npmp_studio.model.train import train as run_training
+
+    try:
+        if config is not None:
+            if not config.is_file():
+                raise ValueError(f"{config}: no such configuration file")
+            base = TrainConfig.load(config)
+        else:
+            base = named_preset(("paper" if torch.cuda.is_available() else "cpu") if preset == "auto" else preset)
+        model = base.model
+        if latent_size is not None:
+            model = dataclasses.replace(model, latent_size=latent_size)
+        if alpha is not None:
+            model = dataclasses.replace(model, alpha=alpha)
+        overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed}.items() if v is not None}
+        if clip:
+            overrides["clips"] = tuple(clip)
+        settings = dataclasses.replace(base, model=model, **overrides)
+        problems = [m for ok, m in ((settings.steps >= 1, "--steps must be at least 1"), (settings.beta >= 0, "--beta must be >= 0"),
+                                    (settings.model.latent_size >= 1, "--latent-size must be at least 1"),
+                                    (0 <= settings.model.alpha < 1, "--alpha must be in [0, 1)")) if not ok]
+        if problems:
+            raise ValueError("; ".join(problems))
+        meta = run_training(settings, dataset, run_dir)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"npmp-studio train: {error}", file=sys.stderr)
+        return 2
+    print(f"trained {meta['steps']} steps in {meta['train_time_s']:.0f} s: {run_dir / 'model.pt'}")
+    return 0
+
+
+def evaluate(
+    model: Path = DEFAULT_MODEL,
+    library: Path = DEFAULT_REFERENCES,
+    experts: Path = DEFAULT_EXPERTS_SUMMARY,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+    clip: tuple[str, ...] = (),
+) -> int:
+    """One-shot imitation in physics: encode each clip's reference, run the decoder closed loop
+    with those latents, score against the clip's expert where there is one.
+
+    Args:
+        model: A trained model (``model.pt`` of a run, or the shipped one).
+        library: Clips to imitate (any library, e.g. your own imported BVH).
+        experts: Expert summaries for the relative return (clips without an expert get null).
+        json_out: Write {"clips": [...], "summary": {...}} here (atomically).
+        clip: Only these clips.
+    """
+    import json
+    import os
+    import tempfile
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.model.imitation import evaluate_library
+    from npmp_studio.model.train import load_model
+
+    try:
+        npmp, _, _ = load_model(model)
+        if not library.is_file():
+            raise FileNotFoundError(f"{library}: no such library")
+        known = {info.name for info in ClipLibrary(library).infos()}
+        unknown = sorted(set(clip) - known)
+        if unknown:
+            raise ValueError(f"{library} has no clips {unknown}")
+        result = evaluate_library(npmp, library, experts, list(clip) or None)
+    except (ValueError, FileNotFoundError, OSError) as error:
+        print(f"npmp-studio eval: {error}", file=sys.stderr)
+        return 2
+    for split, numbers in result["summary"].items():
+        print(f"{split}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in numbers.items()))
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        handle, temp = tempfile.mkstemp(dir=json_out.parent, suffix=".tmp")
+        with os.fdopen(handle, "w") as f:
+            json.dump(result, f, indent=1)
+        os.replace(temp, json_out)
+    return 0
+
+
 def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser) on the library.
 
@@ -150,6 +308,9 @@ COMMANDS = {
     "build-library": build_library,
     "references": references,
     "experts": experts,
+    "rollouts": rollouts,
+    "train": train,
+    "eval": evaluate,
     "app": app,
 }
 

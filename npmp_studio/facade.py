@@ -16,6 +16,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LIBRARY = REPO_ROOT / "assets" / "library.h5"
 DEFAULT_REFERENCES = REPO_ROOT / "assets" / "references.h5"
 DEFAULT_REFERENCES_WORK = REPO_ROOT / "runs" / "references"
+DEFAULT_MODEL = REPO_ROOT / "models" / "npmp.pt"
+DEFAULT_EXPERTS_SUMMARY = REPO_ROOT / "assets" / "experts.json"
 def find_data_dir() -> Path:
     """The raw motion data: ``$NPMP_STUDIO_DATA``, else the nearest ``shared/data`` beside the
     project or one of its parent folders (the layout is ``<workspace>/shared/data``)."""

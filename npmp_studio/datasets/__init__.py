@@ -1,0 +1,1 @@
+"""Expert datasets for training the NPMP: noisy rollouts (behavioural cloning) and LFPC."""

@@ -1,0 +1,121 @@
+"""Datasets over every working expert: BC rollouts and LFPC data, one HDF5 file per clip each.
+
+``<out>/bc/<clip>.h5`` and ``<out>/lfpc/<clip>.h5`` are written to a temporary file and renamed,
+and carry in their attributes the expert they came from (clip, feedback key, record) and the
+configuration and seeds, so a killed run resumes by skipping the files that are current, and a
+refitted expert or a new configuration regenerates them. Large and regenerable: not committed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from npmp_studio.clips.library import ClipLibrary
+from npmp_studio.datasets.bc import RolloutConfig, roll_out
+from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
+from npmp_studio.experts.stage import load_expert
+
+FORMAT_BC = "npmp_studio.bc.v1"
+FORMAT_LFPC = "npmp_studio.lfpc.v1"
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    rollouts: RolloutConfig = field(default_factory=RolloutConfig)
+    lfpc: LFPCConfig = field(default_factory=LFPCConfig)
+
+
+def _expert_key(experts_dir: Path, name: str) -> str:
+    with np.load(experts_dir / "feedback" / f"{name}.npz") as fitted:
+        return str(fitted["key"])
+
+
+def _write_h5(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        with h5py.File(temp, "w") as f:
+            for key, value in attrs.items():
+                f.attrs[key] = value
+            for key, value in arrays.items():
+                chunks = (min(len(value), 1024),) + value.shape[1:] if value.ndim > 1 and value.shape[0] > 1 else None
+                f.create_dataset(key, data=value, chunks=chunks, compression="gzip" if value.size > 1024 else None, compression_opts=1 if value.size > 1024 else None)
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+
+
+def _current(path: Path, expert_key: str, config_json: str) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("expert_key") == expert_key and f.attrs.get("config") == config_json
+    except OSError:
+        return False
+
+
+def _job(job) -> str:
+    library_path, experts_dir, out_dir, name, config = job
+    experts_dir, out_dir = Path(experts_dir), Path(out_dir)
+    library = ClipLibrary(library_path)
+    reference = library.load(name)
+    expert = load_expert(experts_dir, name)
+    key = _expert_key(experts_dir, name)
+    common = {"clip": name, "split": reference.info.split, "category": reference.info.category,
+              "expert_key": key, "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s}
+    bc_json, lfpc_json = json.dumps(asdict(config.rollouts), sort_keys=True), json.dumps(asdict(config.lfpc), sort_keys=True)
+    bc_path, lfpc_path = out_dir / "bc" / f"{name}.h5", out_dir / "lfpc" / f"{name}.h5"
+    if not _current(bc_path, key, bc_json):
+        rollouts = roll_out(reference, expert, config.rollouts)
+        arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
+        arrays["reference"] = arrays["reference"].astype(np.float16)  # 1085 numbers a step: half the disk
+        _write_h5(bc_path, {**common, "format": FORMAT_BC, "config": bc_json}, arrays)
+    if not _current(lfpc_path, key, lfpc_json):
+        data = lfpc_data(reference, expert, config.lfpc)
+        arrays = {k: getattr(data, k) for k in data.__dataclass_fields__}
+        _write_h5(lfpc_path, {**common, "format": FORMAT_LFPC, "config": lfpc_json}, arrays)
+    return name
+
+
+def working_experts(experts_dir: str | Path, names: list[str] | None = None) -> tuple[list[str], list[str]]:
+    """(clips with a working expert, clips whose expert did not reach the clip's end)."""
+    experts_dir = Path(experts_dir)
+    available = sorted(p.stem for p in (experts_dir / "feedback").glob("*.npz"))
+    if names is not None:
+        missing = sorted(set(names) - set(available))
+        if missing:
+            raise FileNotFoundError(f"{experts_dir}: no fitted expert for {missing} (run `npmp-studio experts` first)")
+        available = [n for n in available if n in set(names)]
+    working, broken = [], []
+    for name in available:
+        with np.load(experts_dir / "feedback" / f"{name}.npz") as fitted:
+            (working if json.loads(str(fitted["record"])).get("working", True) else broken).append(name)
+    return working, broken
+
+
+def build_datasets(library_path: str | Path, experts_dir: str | Path, out_dir: str | Path, *, names: list[str] | None = None,
+                   config: DatasetConfig = DatasetConfig(), workers: int = 1, progress: bool = True) -> tuple[list[str], list[str]]:
+    """BC and LFPC files for every working expert (or ``names``); returns (done, skipped)."""
+    working, broken = working_experts(experts_dir, names)
+    jobs = [(str(library_path), str(experts_dir), str(out_dir), name, config) for name in working]
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for _ in tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="rollouts", unit="expert", disable=not progress):
+                pass
+    else:
+        for job in tqdm(jobs, desc="rollouts", unit="expert", disable=not progress):
+            _job(job)
+    return working, broken

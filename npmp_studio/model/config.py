@@ -1,0 +1,77 @@
+"""Model and training configuration. Defaults are the paper's (Sec. 2.2, appendix B); the
+``cpu`` preset is the batch and width measured to train in hours on two cores."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    latent_size: int = 60
+    alpha: float = 0.95
+    """AR(1) prior z_t = alpha z_{t-1} + sqrt(1 - alpha^2) eps."""
+    encoder_hidden: tuple[int, ...] = (1024, 1024)
+    decoder_hidden: tuple[int, ...] = (1024, 1024, 1024)
+    action_std: float = 0.1
+    """The decoder's fixed Gaussian std on actions in [-1, 1]."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    objective: Literal["bc", "lfpc"] = "bc"
+    beta: float = 0.1
+    """Weight of the KL term of the ELBO (paper eq. 3)."""
+    learning_rate: float = 1e-4
+    batch_size: int = 512
+    """BC: subsequences per minibatch."""
+    sequence_length: int = 30
+    lfpc_subsequences: int = 32
+    lfpc_perturbations: int = 5
+    steps: int = 100_000
+    checkpoint_every: int = 500
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    clips: tuple[str, ...] = ()
+    """Train on these clips only (default: every clip of the dataset's training split)."""
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @staticmethod
+    def from_dict(data: dict) -> "TrainConfig":
+        model = ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.get("model", {}).items()})
+        known = {f.name for f in fields(TrainConfig)} - {"model"}
+        unknown = set(data) - known - {"model"}
+        if unknown:
+            raise ValueError(f"unknown training settings {sorted(unknown)}")
+        rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "model"}
+        return TrainConfig(model=model, **rest)
+
+    @staticmethod
+    def load(path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        try:
+            return TrainConfig.from_dict(json.loads(path.read_text()))
+        except (json.JSONDecodeError, TypeError, ValueError) as error:
+            raise ValueError(f"{path}: not a training configuration ({error})") from error
+
+
+CPU_PRESET = TrainConfig(model=ModelConfig(encoder_hidden=(512, 512), decoder_hidden=(512, 512, 512)), batch_size=64, learning_rate=3e-4)
+"""Measured on 2 cores (shared compute notes): 64 x 30 subsequences at width 512 take ~0.15 s a
+step against 2.3 s for the paper's 512 x 30 at width 1024; a higher learning rate for the smaller
+batch."""
+
+
+def preset(name: str) -> TrainConfig:
+    presets = {"paper": TrainConfig(), "cpu": CPU_PRESET}
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(presets)}")
+    return presets[name]
+
+
+__all__ = ["CPU_PRESET", "ModelConfig", "TrainConfig", "preset", "replace"]

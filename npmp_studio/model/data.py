@@ -1,0 +1,120 @@
+"""Training data in memory: the BC rollouts and the LFPC copies of every chosen clip, and
+minibatches of subsequences drawn from them."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from npmp_studio.datasets.stage import FORMAT_BC, FORMAT_LFPC
+
+
+def _open(path: Path, fmt: str) -> h5py.File:
+    try:
+        f = h5py.File(path, "r")
+    except OSError as error:
+        raise ValueError(f"{path}: not a readable HDF5 dataset file ({error})") from error
+    if f.attrs.get("format") != fmt:
+        f.close()
+        raise ValueError(f"{path}: format {f.attrs.get('format')!r}, expected {fmt!r}")
+    return f
+
+
+def dataset_clips(dataset_dir: str | Path, split: str | None = "train") -> list[str]:
+    """Clips with BC data under ``dataset_dir`` (of ``split``, or every clip for None)."""
+    names = []
+    for path in sorted((Path(dataset_dir) / "bc").glob("*.h5")):
+        with _open(path, FORMAT_BC) as f:
+            if split is None or f.attrs["split"] == split:
+                names.append(path.stem)
+    return names
+
+
+def data_hash(dataset_dir: str | Path, clips: list[str], objective: str) -> str:
+    """SHA-1 over the bytes of every file the run reads (which clips, rollouts and experts)."""
+    digest = hashlib.sha1(objective.encode())
+    for clip in clips:
+        for kind in ("bc", "lfpc") if objective == "lfpc" else ("bc",):
+            path = Path(dataset_dir) / kind / f"{clip}.h5"
+            digest.update(f"{kind}/{clip}".encode())
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 22), b""):
+                    digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass
+class BCData:
+    proprio: torch.Tensor
+    reference: torch.Tensor
+    target: torch.Tensor
+    starts: np.ndarray
+    """Indices where a subsequence of the configured length may start."""
+
+    def batch(self, size: int, length: int, rng: np.random.Generator):
+        first = self.starts[rng.integers(0, len(self.starts), size)]
+        index = torch.as_tensor(first[:, None] + np.arange(length)[None, :])
+        return self.proprio[index], self.reference[index], self.target[index]
+
+
+def load_bc(dataset_dir: str | Path, clips: list[str], length: int) -> BCData:
+    proprio, reference, target, starts, offset = [], [], [], [], 0
+    for clip in clips:
+        path = Path(dataset_dir) / "bc" / f"{clip}.h5"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first)")
+        with _open(path, FORMAT_BC) as f:
+            proprio.append(f["proprio"][:])
+            reference.append(f["reference"][:].astype(np.float32))
+            target.append(f["mean_action"][:])
+            for start, count in zip(f["episode_start"][:], f["episode_length"][:]):
+                if count >= length:
+                    starts.append(offset + start + np.arange(count - length + 1))
+            offset += len(f["proprio"])
+    if not starts:
+        raise ValueError(f"{dataset_dir}: no episode of {length} steps in clips {clips}")
+    return BCData(torch.from_numpy(np.concatenate(proprio)), torch.from_numpy(np.concatenate(reference)),
+                  torch.from_numpy(np.concatenate(target)), np.concatenate(starts))
+
+
+@dataclass
+class LFPCData:
+    proprio: list[torch.Tensor]
+    """Per clip (P + 1, S, 224)."""
+    reference: list[torch.Tensor]
+    target: list[torch.Tensor]
+
+    def batch(self, subsequences: int, perturbations: int, length: int, rng: np.random.Generator):
+        """``subsequences`` windows, each under ``perturbations`` perturbed copies (eq. 9)."""
+        out = ([], [], [])
+        for _ in range(subsequences):
+            clip = int(rng.integers(0, len(self.proprio)))
+            steps = self.proprio[clip].shape[1]
+            first = int(rng.integers(0, max(steps - length, 0) + 1))
+            copies = torch.as_tensor(rng.choice(self.proprio[clip].shape[0], perturbations, replace=False))
+            window = slice(first, first + length)
+            for store, source in zip(out, (self.proprio, self.reference, self.target)):
+                store.append(source[clip][copies, window])
+        return tuple(torch.cat(store) for store in out)
+
+
+def load_lfpc(dataset_dir: str | Path, clips: list[str], length: int) -> LFPCData:
+    proprio, reference, target = [], [], []
+    for clip in clips:
+        path = Path(dataset_dir) / "lfpc" / f"{clip}.h5"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no LFPC data for clip {clip!r} (run `npmp-studio rollouts` first)")
+        with _open(path, FORMAT_LFPC) as f:
+            if f["proprio"].shape[1] < length:
+                continue
+            proprio.append(torch.from_numpy(f["proprio"][:]))
+            reference.append(torch.from_numpy(f["reference"][:]))
+            target.append(torch.from_numpy(f["target"][:]))
+    if not proprio:
+        raise ValueError(f"{dataset_dir}: no LFPC nominal of {length} steps in clips {clips}")
+    return LFPCData(proprio, reference, target)

@@ -1,0 +1,161 @@
+"""Offline NPMP training (BC or LFPC) with atomic, resumable checkpoints.
+
+A run folder holds ``checkpoint.pt`` (weights, optimiser, RNG states, step: resumable),
+``model.pt`` (weights, config, normalisers, data hash: what evaluation and the app load),
+``config.json`` and TensorBoard logs. Both ``.pt`` files load with
+``torch.load(..., weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from npmp_studio.model.config import ModelConfig, TrainConfig
+from npmp_studio.model.data import data_hash, dataset_clips, load_bc, load_lfpc
+from npmp_studio.model.networks import NPMP
+
+
+def atomic_torch_save(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        torch.save(obj, temp)
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def model_payload(model: NPMP, config: TrainConfig, meta: dict) -> dict:
+    """What ``model.pt`` holds: tensors and plain values only (``weights_only`` loadable)."""
+    return {"format": "npmp_studio.model.v1", "config": config.to_json(), "sizes": list(model.sizes),
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": json.dumps(meta)}
+
+
+def load_model(path: str | Path) -> tuple[NPMP, TrainConfig, dict]:
+    """A trained NPMP (eval mode, CPU) from a ``model.pt`` or ``checkpoint.pt``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such model file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - torch raises several kinds for a bad file
+        raise ValueError(f"{path}: not a model file ({error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != "npmp_studio.model.v1":
+        raise ValueError(f"{path}: not an NPMP Studio model (format {payload.get('format') if isinstance(payload, dict) else None!r})")
+    config = TrainConfig.from_dict(json.loads(payload["config"]))
+    model = NPMP(config.model, *payload["sizes"])
+    model.load_state_dict(payload["state_dict"])
+    model.eval()
+    return model, config, json.loads(payload["meta"])
+
+
+def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, progress: bool = True,
+          log_every: int = 50) -> dict:
+    """Train (or resume) a run; returns the final ``meta`` (steps, losses, time, data hash)."""
+    run_dir, dataset_dir = Path(run_dir), Path(dataset_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_path, checkpoint_path = run_dir / "config.json", run_dir / "checkpoint.pt"
+    if config_path.is_file() and checkpoint_path.is_file():
+        saved, wanted = json.loads(config_path.read_text()), json.loads(config.to_json())
+        saved.pop("steps", None), wanted.pop("steps", None)  # a run may be extended
+        if saved != wanted:
+            raise ValueError(f"{run_dir}: holds a run of another configuration; choose a new --run-dir")
+    clips = list(config.clips) or dataset_clips(dataset_dir, "train")
+    if not clips:
+        raise ValueError(f"{dataset_dir}: no training clips with rollouts")
+    length = config.sequence_length
+    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length)
+    digest = data_hash(dataset_dir, clips, config.objective)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    if config.objective == "lfpc":
+        sample_p, sample_r = torch.cat([p.flatten(0, 1) for p in data.proprio]), torch.cat([r.flatten(0, 1) for r in data.reference])
+    else:
+        sample_p, sample_r = data.proprio, data.reference
+    model = NPMP(config.model, sample_p.shape[-1], sample_r.shape[-1], 56)
+    model.proprio_norm.fit(sample_p)
+    model.reference_norm.fit(sample_r)
+    device = _device(config.device)
+    model.to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    step, elapsed, history = 0, 0.0, []
+    if checkpoint_path.is_file():
+        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        if state["data_hash"] != digest:
+            raise ValueError(f"{run_dir}: checkpoint was trained on other data (hash {state['data_hash'][:12]} vs {digest[:12]})")
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        step, elapsed, history = int(state["step"]), float(state["elapsed_s"]), json.loads(state["history"])
+        torch.set_rng_state(state["torch_rng"])
+        rng.bit_generator.state = json.loads(state["numpy_rng"])
+    config_path.write_text(json.dumps(json.loads(config.to_json()), indent=1))
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=step)
+    except ImportError:
+        writer = None
+    meta = {}
+
+    def save() -> None:
+        nonlocal meta
+        meta = {"steps": step, "train_time_s": round(elapsed, 1), "data_hash": digest, "clips": clips, "seed": config.seed,
+                "hardware": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {device.type}",
+                "torch": torch.__version__, "final_loss": history[-1] if history else None}
+        atomic_torch_save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "step": step, "elapsed_s": elapsed,
+                           "history": json.dumps(history), "torch_rng": torch.get_rng_state(),
+                           "numpy_rng": json.dumps(rng.bit_generator.state), "data_hash": digest}, checkpoint_path)
+        atomic_torch_save(model_payload(model, config, meta), run_dir / "model.pt")
+
+    bar = tqdm(total=config.steps, initial=step, desc=f"train {config.objective}", unit="step", disable=not progress)
+    model.train()
+    while step < config.steps:
+        started = time.perf_counter()
+        if config.objective == "lfpc":
+            batch = data.batch(config.lfpc_subsequences, config.lfpc_perturbations, length, rng)
+        else:
+            batch = data.batch(config.batch_size, length, rng)
+        proprio, reference, target = (x.to(device) for x in batch)
+        loss, parts = model.loss(proprio, reference, target, config.beta)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        step += 1
+        elapsed += time.perf_counter() - started
+        bar.update(1)
+        if step % log_every == 0 or step == config.steps:
+            record = {"step": step, "loss": round(loss.item(), 4), **{k: round(v, 5) for k, v in parts.items()}}
+            history.append(record)
+            bar.set_postfix(loss=f"{record['loss']:.2f}", mse=f"{parts['mse']:.4f}", kl=f"{parts['kl']:.2f}")
+            if writer is not None:
+                for key, value in record.items():
+                    if key != "step":
+                        writer.add_scalar(f"train/{key}", value, step)
+        if step % config.checkpoint_every == 0 or step == config.steps:
+            save()
+    bar.close()
+    if writer is not None:
+        writer.close()
+    if not meta:
+        save()
+    return meta
+
+
+__all__ = ["ModelConfig", "TrainConfig", "load_model", "train"]

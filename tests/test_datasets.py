@@ -1,0 +1,110 @@
+"""Expert quality under noise, the BC rollouts and the LFPC data built from an expert."""
+
+from __future__ import annotations
+
+import os
+
+import h5py
+import mujoco
+import numpy as np
+
+from npmp_studio.clips.library import ClipLibrary
+from npmp_studio.datasets.bc import RolloutConfig, roll_out
+from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
+from npmp_studio.experts.feedback import evaluate
+from npmp_studio.facade import DEFAULT_REFERENCES
+from npmp_studio.humanoid import load_humanoid
+
+
+def _reference(name):
+    return ClipLibrary(DEFAULT_REFERENCES).load(name)
+
+
+def test_feedback_expert_beats_open_loop_under_noise(walk_expert):
+    reference = _reference("cmu_007_08")
+    policy = walk_expert.policy
+    closed = evaluate(reference, policy, policy.controls, policy.states[0], 0.1, 8, seed=3)
+    opened = evaluate(reference, policy, policy.controls, policy.states[0], 0.1, 8, seed=3, feedback=False)
+    assert closed.fall_rate < opened.fall_rate
+    assert closed.mean_reward > opened.mean_reward
+    assert closed.normalized_length > 0.9
+
+
+def test_rollouts_log_the_expert_mean_action_at_the_logged_state(walk_expert):
+    reference = _reference("cmu_007_08")
+    rollouts = roll_out(reference, walk_expert, RolloutConfig(rollouts=4, noise_std=0.1, seed=1))
+    steps = len(rollouts.reward)
+    assert rollouts.proprio.shape == (steps, 224) and rollouts.reference.shape == (steps, 1085)
+    assert rollouts.action.shape == rollouts.mean_action.shape == (steps, 56)
+    assert rollouts.episode_start.tolist() == np.concatenate([[0], np.cumsum(rollouts.episode_length)[:-1]]).tolist()
+    assert rollouts.episode_start_step[:2].tolist() == [0, 0] and (rollouts.episode_start_step[2:] > 0).all()
+    # The noise really was applied, and the targets are mu_E at the states the rollouts visited.
+    assert np.abs(rollouts.action - rollouts.mean_action).std() > 0.05
+    body = load_humanoid()
+    data = mujoco.MjData(body.model)
+    for i in (0, 7, steps // 2, steps - 1):
+        state = rollouts.state[i].astype(float)
+        data.qpos[:], data.qvel[:], data.act[:] = state[: body.nq], state[body.nq : body.nq + body.nv], state[body.nq + body.nv :]
+        expected = walk_expert.policy.action(body.model, data, int(rollouts.time_step[i]))
+        np.testing.assert_allclose(rollouts.mean_action[i], expected, atol=2e-3)
+
+
+def test_lfpc_targets_follow_the_feedback_jacobian(walk_expert):
+    reference = _reference("cmu_007_08")
+    data = lfpc_data(reference, walk_expert, LFPCConfig(perturbations=3, estimate_rollouts=2))
+    copies, steps = data.target.shape[:2]
+    assert copies == 4 and data.jacobian.shape == (steps, 56, 180) and data.perturbation_std.shape == (180,)
+    np.testing.assert_array_equal(data.target[0], np.clip(data.nominal_action, -1, 1))
+    assert (data.perturbation_std > 0).mean() > 0.5
+    # Finite differences of the expert's feedback law mu_E at a nominal state give J_t, and the
+    # stored target is mu_E at the perturbed state.
+    body = load_humanoid()
+    model, mj = body.model, mujoco.MjData(body.model)
+    t = steps // 2
+    nominal = walk_expert.policy.states[t]
+    for c in (1, 2):
+        ds = data.perturbation[c, t].astype(float)
+        mj.qpos[:] = nominal[: body.nq]
+        mujoco.mj_integratePos(model, mj.qpos, ds[: body.nv], 1.0)
+        mj.qvel[:] = nominal[body.nq : body.nq + body.nv] + ds[body.nv : 2 * body.nv]
+        mj.act[:] = nominal[body.nq + body.nv :] + ds[2 * body.nv :]
+        np.testing.assert_allclose(data.target[c, t], walk_expert.policy.action(model, mj, t), atol=1e-4)
+    mj.qpos[:], mj.qvel[:], mj.act[:] = nominal[: body.nq], nominal[body.nq : body.nq + body.nv], nominal[body.nq + body.nv :]
+    base = walk_expert.policy.action(model, mj, t)
+    free = np.abs(base) < 0.99
+    for index in (8, 70, 150):
+        eps = 1e-5
+        bumped = np.zeros(180)
+        bumped[index] = eps
+        mj.qpos[:] = nominal[: body.nq]
+        mujoco.mj_integratePos(model, mj.qpos, bumped[: body.nv], 1.0)
+        mj.qvel[:] = nominal[body.nq : body.nq + body.nv] + bumped[body.nv : 2 * body.nv]
+        mj.act[:] = nominal[body.nq + body.nv :] + bumped[2 * body.nv :]
+        column = (walk_expert.policy.action(model, mj, t) - base) / eps
+        np.testing.assert_allclose(column[free], data.jacobian[t][free, index], rtol=1e-3, atol=1e-3)
+
+
+def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
+    from npmp_studio.datasets.stage import DatasetConfig, _job
+
+    experts = tmp_path / "experts"
+    from npmp_studio.experts.stage import atomic_savez
+    import json
+
+    states = np.vstack([walk_expert.policy.states, walk_expert.policy.states[-1:]])
+    atomic_savez(experts / "cmu_007_08.npz", record=json.dumps(walk_expert.record), states=states, controls=walk_expert.policy.controls)
+    atomic_savez(experts / "feedback" / "cmu_007_08.npz", record=json.dumps(walk_expert.record), key="k1",
+                 gains=walk_expert.policy.gains.astype(np.float32))
+    config = DatasetConfig(RolloutConfig(rollouts=2), LFPCConfig(perturbations=1, estimate_rollouts=1))
+    out = tmp_path / "data"
+    # A temporary file left by a killed run does not disturb the next one.
+    (out / "bc").mkdir(parents=True)
+    (out / "bc" / "cmu_007_08.h5abc.tmp").write_bytes(b"partial")
+    job = (str(DEFAULT_REFERENCES), str(experts), str(out), "cmu_007_08", config)
+    _job(job)
+    with h5py.File(out / "bc" / "cmu_007_08.h5") as f:
+        assert f.attrs["format"] == "npmp_studio.bc.v1" and f.attrs["expert_key"] == "k1"
+        assert f["proprio"].shape[1] == 224 and f["episode_length"].shape == (2,)
+    stamp = os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns
+    _job(job)
+    assert os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns == stamp
