@@ -289,6 +289,118 @@ def evaluate(
     return 0
 
 
+def _write_json(path: Path, payload) -> None:
+    import json
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(handle, "w") as f:
+        json.dump(payload, f, indent=1)
+    os.replace(temp, path)
+
+
+def _session(model: Path, library: Path):
+    from npmp_studio.analysis.session import LatentSession
+
+    return LatentSession(model, library, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
+
+
+def optimize_latents(
+    clip: str,
+    model: Path = DEFAULT_MODEL,
+    library: Path = DEFAULT_REFERENCES,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+    latents_out: Path | None = None,
+    iterations: int = 150,
+    prior_weight: float = 1e-3,
+) -> int:
+    """Latent optimisation (paper eq. 10) of one clip: fit the latents to the expert's actions
+    along its states (the reference's without an expert), then run both in physics.
+
+    Args:
+        clip: Clip to optimise.
+        model: Trained model.
+        library: Library holding the clip.
+        json_out: Write {clip, before, after, seconds} here.
+        latents_out: Save the optimised (and the one-shot) latents here (.npz) for replay.
+        iterations: Adam iterations.
+        prior_weight: Weight of the AR(1) prior's negative log-density.
+    """
+    import numpy as np
+
+    from npmp_studio.analysis.optimise import OptimiseConfig
+
+    try:
+        if iterations < 1 or prior_weight < 0:
+            raise ValueError("--iterations must be >= 1 and --prior-weight >= 0")
+        result = _session(model, library).optimise(clip, OptimiseConfig(iterations=iterations, prior_weight=prior_weight))
+    except (ValueError, FileNotFoundError, OSError) as error:
+        print(f"npmp-studio optimize-latents: {error}", file=sys.stderr)
+        return 2
+    latents, initial = result.pop("latents"), result.pop("initial_latents")
+    print(f"{clip}: relative return {result['before']['relative_return']} -> {result['after']['relative_return']}, "
+          f"normalised length {result['before']['normalized_length']} -> {result['after']['normalized_length']} ({result['seconds']} s)")
+    if json_out is not None:
+        _write_json(json_out, result)
+    if latents_out is not None:
+        from npmp_studio.experts.stage import atomic_savez
+
+        atomic_savez(latents_out, clip=clip, latents=latents, initial_latents=initial)
+    return 0
+
+
+def splice_latents(
+    segments: Annotated[tuple[str, ...], tyro.conf.Positional],
+    /,
+    model: Path = DEFAULT_MODEL,
+    library: Path = DEFAULT_REFERENCES,
+    window: int = 0,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+) -> int:
+    """Splice latent segments CLIP:START-END (control steps) and run them in physics.
+
+    Args:
+        segments: Two or more segments, e.g. cmu_007_08:0-60 deepmimic_run:20-90.
+        model: Trained model.
+        library: Library holding the clips.
+        window: Transition steps between segments (linear interpolation of the latents).
+        json_out: Write {stayed_up, survived_steps, total_steps, segments: [...]} here.
+    """
+    try:
+        result = _session(model, library).splice(list(segments), window)
+    except (ValueError, FileNotFoundError, OSError) as error:
+        print(f"npmp-studio splice: {error}", file=sys.stderr)
+        return 2
+    print(f"stayed up: {result.stayed_up}; {result.survived_steps}/{result.total_steps} steps")
+    if json_out is not None:
+        _write_json(json_out, result.as_dict())
+    return 0
+
+
+def fit_pca(model: Path = DEFAULT_MODEL, library: Path = DEFAULT_REFERENCES) -> int:
+    """Fit the PCA of the library's one-shot latent trajectories and save it beside the model.
+
+    Args:
+        model: Trained model (the projection goes to <model>.pca.json).
+        library: Library whose clips' latents are projected.
+    """
+    from npmp_studio.analysis.pca import fit_projection
+    from npmp_studio.analysis.session import projection_path
+
+    try:
+        session = _session(model, library)
+        projection = fit_projection({name: session.latents(name) for name in session.clip_names()})
+    except (ValueError, FileNotFoundError, OSError) as error:
+        print(f"npmp-studio pca: {error}", file=sys.stderr)
+        return 2
+    projection.save(projection_path(model))
+    print(f"explained variance of 3 components: {[round(float(v), 3) for v in projection.explained_variance_ratio]} "
+          f"-> {projection_path(model)}")
+    return 0
+
+
 def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser) on the library.
 
@@ -311,6 +423,9 @@ COMMANDS = {
     "rollouts": rollouts,
     "train": train,
     "eval": evaluate,
+    "optimize-latents": optimize_latents,
+    "splice": splice_latents,
+    "pca": fit_pca,
     "app": app,
 }
 

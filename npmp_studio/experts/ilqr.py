@@ -25,7 +25,10 @@ class ILQRConfig:
     horizon: int = 16
     """Control steps (0.48 s)."""
     iterations_per_step: int = 2
-    root_horizontal: float = 30.0
+    root_horizontal: float = 300.0
+    """The termination error counts world body positions, so drift of the root in the plane ends
+    episodes; 300 (was 30) took cmu_007_04 from 0.50 to 0.70 mean reward and from 75% to 0% falls
+    under noise 0.05 (docs/RESULTS.md)."""
     root_height: float = 300.0
     root_orientation: float = 100.0
     joints: float = 3.0

@@ -46,8 +46,13 @@ class ExpertConfig:
     max_steps: int | None = None
     """Stop the MPC after this many steps (small runs for tests); None: the whole clip."""
 
+    def mpc_key(self) -> str:
+        text = json.dumps({"mpc": asdict(self.mpc), "max_steps": self.max_steps}, sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
     def feedback_key(self) -> str:
-        text = json.dumps({"version": FEEDBACK_VERSION, "feedback": asdict(self.feedback), "rollouts": self.rollouts}, sort_keys=True)
+        text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": asdict(self.feedback),
+                           "rollouts": self.rollouts}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -102,7 +107,7 @@ def feedback_for_clip(library_path: str | Path, name: str, mpc_record: dict, sta
 def _mpc_job(job) -> str:
     library_path, name, cache, config = job
     result = mpc_for_clip(library_path, name, config)
-    atomic_savez(Path(cache), record=json.dumps(result["record"]), states=result["states"], controls=result["controls"])
+    atomic_savez(Path(cache), record=json.dumps(result["record"]), key=config.mpc_key(), states=result["states"], controls=result["controls"])
     return name
 
 
@@ -115,11 +120,14 @@ def _feedback_job(job) -> str:
     return name
 
 
-def _feedback_current(path: Path, key: str) -> bool:
+def _cache_current(path: Path, key: str) -> bool:
     if not path.is_file():
         return False
-    with np.load(path) as cached:
-        return "key" in cached and str(cached["key"]) == key
+    try:
+        with np.load(path) as cached:
+            return "key" in cached and str(cached["key"]) == key
+    except (OSError, ValueError):
+        return False  # a file cut short by a kill: redo it
 
 
 def _run_jobs(function, jobs: list, workers: int, desc: str, progress: bool) -> None:
@@ -150,12 +158,15 @@ def build_experts(
     work_dir = Path(work_dir)
     feedback_dir = work_dir / "feedback"
     feedback_dir.mkdir(parents=True, exist_ok=True)
-    mpc_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), config) for n in names if not (work_dir / f"{n}.npz").is_file()]
+    mpc_key = config.mpc_key()
+    mpc_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), config) for n in names
+                if not _cache_current(work_dir / f"{n}.npz", mpc_key)]
     _run_jobs(_mpc_job, mpc_jobs, workers, "experts: MPC", progress)
     key = config.feedback_key()
-    done = sorted(p.stem for p in work_dir.glob("*.npz"))
+    # Clips of this run and earlier ones, as long as their MPC is of the current settings.
+    done = sorted(p.stem for p in work_dir.glob("*.npz") if _cache_current(p, mpc_key))
     feedback_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), str(feedback_dir / f"{n}.npz"), config)
-                     for n in done if not _feedback_current(feedback_dir / f"{n}.npz", key)]
+                     for n in done if not _cache_current(feedback_dir / f"{n}.npz", key)]
     _run_jobs(_feedback_job, feedback_jobs, workers, "experts: feedback and noise", progress)
     records = []
     for name in done:

@@ -1,0 +1,131 @@
+"""Latent optimisation (paper eq. 10): fit z_1..z_T so that the decoder reproduces the expert's
+actions along the expert's states, starting from the encoder's latents; then run in physics.
+
+Loss: ``sum_t ||mu(s_t, z_t) - a*_t||^2 + prior_weight * sum_t -log p(z_t | z_{t-1})``. The
+prior term keeps the latents where the decoder was trained (an unregularised fit can wander to
+latents whose closed-loop behaviour is poor although their actions match on the nominal
+states). Its weight, 1e-3, was chosen by scale: a step's action error is ~56 x 0.05^2 = 0.14 and
+its prior term ~latent/2 = 30 at stationarity, so 1e-3 makes it a tenth of the fit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from npmp_studio.clips.library import ClipLibrary
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.datasets.features import split_observation
+from npmp_studio.model.imitation import ImitationRun, encode_reference, imitate, make_env
+from npmp_studio.model.networks import NPMP
+
+
+@dataclass(frozen=True)
+class OptimiseConfig:
+    iterations: int = 150
+    learning_rate: float = 0.05
+    prior_weight: float = 1e-3
+
+
+@dataclass
+class Demonstration:
+    """States (proprioception) and actions to fit: the expert's nominal, or the reference's."""
+
+    proprio: np.ndarray
+    actions: np.ndarray
+    source: str
+
+
+def expert_demonstration(reference: ReferenceTrajectory, nominal_path: str | Path) -> Demonstration:
+    """The shipped expert nominal (``assets/experts/<clip>.npz``) observed as the decoder sees it."""
+    with np.load(nominal_path) as nominal:
+        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    env = make_env(reference)
+    env.reset(0)
+    nq, nv = env.model.nq, env.model.nv
+    steps = min(len(controls), env.last_step)
+    proprio = []
+    for t in range(steps):
+        last = controls[t - 1] if t else np.zeros(env.model.nu)
+        env.place(states[t, :nq], states[t, nq : nq + nv], states[t, nq + nv :], t, last)
+        proprio.append(split_observation(env)[0])
+    return Demonstration(np.asarray(proprio), controls[:steps].astype(np.float32), "expert")
+
+
+def reference_demonstration(reference: ReferenceTrajectory) -> Demonstration:
+    """Without an expert: the reference's own states, and as actions the position targets that
+    hold each next frame (what a perfect tracker of a slow motion would command)."""
+    env = make_env(reference)
+    env.reset(0)
+    proprio, actions = [], []
+    for t in range(env.last_step):
+        hold = env.hold_action(env.reference.joints[t])
+        env.place(env.reference.qpos(t), env.reference.qvel(t), hold, t, hold)
+        proprio.append(split_observation(env)[0])
+        actions.append(env.hold_action(env.reference.joints[t + 1]))
+    return Demonstration(np.asarray(proprio), np.asarray(actions, np.float32), "reference")
+
+
+def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, config: OptimiseConfig = OptimiseConfig()):
+    """Optimised latents (T, L) and the per-step action error before and after."""
+    steps = min(len(initial), len(demo.actions))
+    proprio = torch.from_numpy(demo.proprio[:steps].astype(np.float32))
+    target = torch.from_numpy(demo.actions[:steps])
+    z = torch.tensor(initial[:steps], dtype=torch.float32, requires_grad=True)
+    alpha, prior_var = model.config.alpha, 1.0 - model.config.alpha**2
+    for parameter in model.parameters():
+        parameter.requires_grad_(False)
+    optimiser = torch.optim.Adam([z], lr=config.learning_rate)
+
+    def action_error() -> torch.Tensor:
+        return ((model.decode(proprio, z) - target) ** 2).sum(-1)
+
+    with torch.no_grad():
+        before = action_error().mean().item()
+    for _ in range(config.iterations):
+        optimiser.zero_grad()
+        prior = (z[0] ** 2).sum() / 2 + ((z[1:] - alpha * z[:-1]) ** 2).sum() / (2 * prior_var)
+        loss = action_error().sum() + config.prior_weight * prior
+        loss.backward()
+        optimiser.step()
+    with torch.no_grad():
+        after = action_error().mean().item()
+    for parameter in model.parameters():
+        parameter.requires_grad_(True)
+    return z.detach().numpy(), before, after
+
+
+def run_summary(run: ImitationRun, expert_return: float | None) -> dict:
+    per_step = float(np.sum(run.rewards[: run.survived_steps])) / max(run.clip_steps, 1)
+    return {
+        "normalized_length": round(run.normalized_length, 4),
+        "normalized_return": round(run.normalized_return, 4),
+        "relative_return": None if expert_return is None else round(per_step / expert_return, 4),
+    }
+
+
+def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir: str | Path | None,
+                  expert_return: float | None, config: OptimiseConfig = OptimiseConfig()) -> dict:
+    """One-shot latents, optimised latents, both run in physics: the CLI's record and the latents."""
+    reference = ClipLibrary(library_path).load(clip)
+    started = time.perf_counter()
+    env = make_env(reference)
+    initial = encode_reference(model, env)
+    nominal = None if nominal_dir is None else Path(nominal_dir) / f"{clip}.npz"
+    demo = expert_demonstration(reference, nominal) if nominal is not None and nominal.is_file() else reference_demonstration(reference)
+    latents, error_before, error_after = optimise_latents(model, demo, initial, config)
+    seconds = time.perf_counter() - started
+    before, after = imitate(model, env, initial), imitate(model, env, latents)
+    return {
+        "clip": clip,
+        "demonstration": demo.source,
+        "before": {**run_summary(before, expert_return), "action_error": round(error_before, 5)},
+        "after": {**run_summary(after, expert_return), "action_error": round(error_after, 5)},
+        "seconds": round(seconds, 2),
+        "latents": latents,
+        "initial_latents": initial,
+    }
