@@ -313,7 +313,7 @@ def optimize_latents(
     library: Path = DEFAULT_REFERENCES,
     json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
     latents_out: Path | None = None,
-    iterations: int = 150,
+    iterations: int = 60,
     prior_weight: float = 1e-3,
 ) -> int:
     """Latent optimisation (paper eq. 10) of one clip: fit the latents to the expert's actions

@@ -1,0 +1,72 @@
+"""Latent tools on the shipped model: optimisation, PCA, splicing, and their errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from sklearn.decomposition import PCA
+
+from conftest import require_data
+from npmp_studio.analysis.pca import LatentProjection, fit_projection
+from npmp_studio.analysis.session import LatentSession
+from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_REFERENCES
+
+
+@pytest.fixture(scope="module")
+def session():
+    require_data()
+    assert DEFAULT_MODEL.is_file(), f"the shipped model {DEFAULT_MODEL} is missing"
+    torch.set_num_threads(1)
+    return LatentSession(DEFAULT_MODEL, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
+
+
+def test_optimisation_lowers_the_action_error_and_keeps_the_physics(session):
+    from npmp_studio.analysis.optimise import OptimiseConfig
+
+    result = session.optimise("cmu_007_08", OptimiseConfig(iterations=60))
+    assert result["demonstration"] == "expert"
+    assert result["after"]["action_error"] < 0.8 * result["before"]["action_error"]
+    assert result["latents"].shape == result["initial_latents"].shape
+    assert result["after"]["normalized_return"] >= result["before"]["normalized_return"] - 0.05
+
+
+def test_pca_is_deterministic_and_matches_sklearn(session, tmp_path):
+    latents = {name: session.latents(name) for name in ("cmu_007_08", "deepmimic_walk", "cmu_002_03")}
+    projection = fit_projection(latents)
+    again = fit_projection(dict(reversed(list(latents.items()))))
+    np.testing.assert_array_equal(projection.components, again.components)
+    stacked = np.concatenate([latents[n] for n in sorted(latents)])
+    reference = PCA(n_components=3, svd_solver="full").fit(stacked)
+    np.testing.assert_allclose(np.abs(projection.project(stacked)), np.abs(reference.transform(stacked)), atol=1e-5)
+    np.testing.assert_allclose(projection.explained_variance_ratio, reference.explained_variance_ratio_, rtol=1e-6)
+    projection.save(tmp_path / "p.json")
+    loaded = LatentProjection.load(tmp_path / "p.json")
+    np.testing.assert_allclose(loaded.project(stacked[:5]), projection.project(stacked[:5]))
+
+
+def test_splicing_a_clip_with_itself_reproduces_its_rollout(session):
+    run = session.imitate("cmu_007_08")
+    spliced = session.splice(["cmu_007_08:0-15", "cmu_007_08:15-30"])
+    steps = min(30, run.survived_steps)
+    np.testing.assert_array_equal(spliced.qpos[: steps + 1], run.qpos[: steps + 1])
+    np.testing.assert_array_equal(spliced.reference_qpos[:31], session.library.load("cmu_007_08").qpos[:31])
+    assert [s["steps"] for s in spliced.segments] == [15, 15]
+
+
+def test_transition_windows_interpolate_between_segments(session):
+    spliced = session.splice(["cmu_007_08:0-10", "deepmimic_walk:5-15"], window=4)
+    assert spliced.total_steps == 24 and len(spliced.latents) == 24
+    a, b = session.latents("cmu_007_08")[9], session.latents("deepmimic_walk")[5]
+    np.testing.assert_allclose(spliced.latents[10:14], [(1 - w) * a + w * b for w in (0.2, 0.4, 0.6, 0.8)], atol=1e-6)
+
+
+@pytest.mark.parametrize("spec, message", [
+    (["nope:0-10"], "no clip 'nope'"),
+    (["cmu_007_08:0-10000"], "0 <= start < end"),
+    (["cmu_007_08:10-5"], "0 <= start < end"),
+    (["cmu_007_08-0-10"], "expected CLIP:START-END"),
+])
+def test_bad_segments_are_refused_with_a_clear_message(session, spec, message):
+    with pytest.raises(ValueError, match=message):
+        session.splice(spec)

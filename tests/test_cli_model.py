@@ -1,0 +1,57 @@
+"""The model-stage commands refuse bad arguments and files with a clear message (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import require_data
+from npmp_studio.cli import main
+from npmp_studio.facade import DEFAULT_MODEL
+
+
+@pytest.fixture(autouse=True)
+def _data():
+    require_data()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["rollouts", "--rollouts", "0"], "--rollouts must be at least 1"),
+    (["rollouts", "--experts-dir", "/nonexistent", "--clip", "cmu_007_08"], "no fitted expert"),
+    (["train", "--steps", "0", "--dataset", "/nonexistent"], "--steps must be at least 1"),
+    (["train", "--alpha", "1.5"], "--alpha must be in [0, 1)"),
+    (["train", "--config", "/nonexistent.json"], "no such configuration file"),
+    (["eval", "--model", "/nonexistent.pt"], "no such model file"),
+    (["eval", "--clip", "no_such_clip"], "has no clips ['no_such_clip']"),
+    (["optimize-latents", "--clip", "no_such_clip"], "has no clip 'no_such_clip'"),
+    (["splice", "cmu_007_08:0-5", "cmu_007_08:9-3"], "0 <= start < end"),
+])
+def test_bad_arguments_exit_2_with_a_message(argv, message, capsys):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_a_model_is_refused(tmp_path, capsys):
+    fake = tmp_path / "model.pt"
+    fake.write_bytes(b"not a checkpoint")
+    assert main(["eval", "--model", str(fake)]) == 2
+    assert f"{fake}: not a model file" in capsys.readouterr().err
+
+
+def test_a_malformed_training_config_names_the_file(tmp_path, capsys):
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"beta": 0.1, "learning_rat": 1}))
+    assert main(["train", "--config", str(config), "--dataset", str(tmp_path)]) == 2
+    assert f"{config}: not a training configuration" in capsys.readouterr().err
+
+
+def test_eval_writes_the_issue_layout(tmp_path):
+    assert DEFAULT_MODEL.is_file()
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--clip", "deepmimic_run", "cmu_007_12", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert {r["clip"] for r in result["clips"]} == {"deepmimic_run", "cmu_007_12"}
+    for record in result["clips"]:
+        assert set(record) >= {"clip", "split", "normalized_length", "relative_return", "normalized_return"}
+    assert result["summary"]["held_out"]["clips"] == 1 and result["summary"]["train"]["clips"] == 1
