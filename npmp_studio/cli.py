@@ -102,6 +102,7 @@ def experts(
     clip: tuple[str, ...] = (),
     workers: int = 1,
     work_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
+    ray: str | None = None,
 ) -> int:
     """Tracking experts (iLQR MPC, TVLQR feedback, noise evaluation) for clips of the
     references library; resumable; writes assets/experts.json and assets/experts/<clip>.npz.
@@ -112,6 +113,8 @@ def experts(
         clip: Only these clips.
         workers: Worker processes.
         work_dir: Per-clip results; a killed run resumes from here.
+        ray: Run the clips on the Ray cluster at this address (``auto``, ``ray://HOST:10001``,
+            or ``local``); the work folder must be on a file system the cluster shares.
     """
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.experts.stage import build_experts
@@ -126,7 +129,12 @@ def experts(
         print(f"npmp-studio experts: {library} has no clips {unknown}", file=sys.stderr)
         return 2
     assets = DEFAULT_REFERENCES.parent
-    records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names, workers=workers)
+    try:
+        records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names,
+                                workers=workers, ray_address=ray)
+    except RuntimeError as error:
+        print(f"npmp-studio experts: {error}", file=sys.stderr)
+        return 2
     print(f"{len(records)} experts in {assets / 'experts.json'}")
     return 0
 
@@ -401,6 +409,67 @@ def fit_pca(model: Path = DEFAULT_MODEL, library: Path = DEFAULT_REFERENCES) -> 
     return 0
 
 
+def single_skill(
+    clip: tuple[str, ...],
+    library: Path = DEFAULT_REFERENCES,
+    experts_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+    figure: Path | None = None,
+    bc_rollouts: tuple[int, ...] = (100, 200, 500, 1000),
+    steps: int = 3000,
+    eval_rollouts: int = 20,
+) -> int:
+    """Single-skill transfer (paper Fig. 3): LFPC from one nominal vs BC from N noisy rollouts,
+    each a time-indexed student, against the expert and the open-loop nominal, in physics at
+    action noise 0, 0.05, 0.1.
+
+    Args:
+        clip: Clips with a fitted expert (``npmp-studio experts``).
+        library: References library the experts were made on.
+        experts_dir: The experts' work folder.
+        json_out: Write {"clips": [...]} (per clip, per policy, per noise: fall rate, return, relative return).
+        figure: Write a grouped bar chart (SVG) of the relative return.
+        bc_rollouts: Rollout counts of the BC students.
+        steps: Training steps per student.
+        eval_rollouts: Rollouts per policy and noise level.
+    """
+    import dataclasses
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.stage import load_expert
+    from npmp_studio.figures import grouped_bars_svg
+    from npmp_studio.validation.single_skill import SingleSkillConfig, single_skill_study
+
+    try:
+        if not clip:
+            raise ValueError("give at least one --clip")
+        if steps < 1 or eval_rollouts < 1 or any(n < 1 for n in bc_rollouts):
+            raise ValueError("--steps, --eval-rollouts and --bc-rollouts must be >= 1")
+        library_handle = ClipLibrary(library)
+        experts = [load_expert(experts_dir, name) for name in clip]
+        config = dataclasses.replace(SingleSkillConfig(), bc_rollouts=tuple(bc_rollouts), steps=steps, eval_rollouts=eval_rollouts)
+        studies = [single_skill_study(library_handle.load(e.clip), e, config, progress=lambda m, c=e.clip: print(f"{c}: {m}", flush=True))
+                   for e in experts]
+    except (ValueError, FileNotFoundError, OSError) as error:
+        print(f"npmp-studio single-skill: {error}", file=sys.stderr)
+        return 2
+    for study in studies:
+        print(f"\n{study['clip']} ({study['steps']} steps): relative return / fall rate at noise {', '.join(map(str, config.noise_levels))}")
+        for row in study["rows"]:
+            cells = "  ".join(f"{row[str(n)]['relative_return']:.2f}/{row[str(n)]['fall_rate']:.0%}" for n in config.noise_levels)
+            print(f"  {row['policy']:28s} {cells}   data {row['data_seconds']:.1f} s")
+    if json_out is not None:
+        _write_json(json_out, {"clips": studies})
+    if figure is not None:
+        groups = [f"{s['clip']} @{n}" for s in studies for n in config.noise_levels]
+        policies = [row["policy"] for row in studies[0]["rows"]]
+        series = {p: [next(r for r in s["rows"] if r["policy"] == p)[str(n)]["relative_return"] for s in studies for n in config.noise_levels]
+                  for p in policies}
+        figure.parent.mkdir(parents=True, exist_ok=True)
+        figure.write_text(grouped_bars_svg(groups, series, "Single-skill transfer: return relative to the expert", y_max=1.2))
+    return 0
+
+
 def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser) on the library.
 
@@ -426,6 +495,7 @@ COMMANDS = {
     "optimize-latents": optimize_latents,
     "splice": splice_latents,
     "pca": fit_pca,
+    "single-skill": single_skill,
     "app": app,
 }
 

@@ -1,0 +1,92 @@
+"""The paper's comparison (Fig. 5) on our library: variants of the training configuration, each
+trained (resumably) and evaluated by one-shot imitation in physics, train vs held-out.
+
+    python -m npmp_studio.model.ablation --steps 3000 [--variants base lfpc beta_0.01 ...]
+
+Writes ``<root>/ablation.json`` and ``docs/ablation.svg`` and prints the markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from npmp_studio.model.config import CPU_PRESET, TrainConfig
+
+VARIANTS: dict[str, dict] = {
+    "base": {},
+    "beta_0.001": {"beta": 0.001},
+    "beta_0.01": {"beta": 0.01},
+    "beta_1": {"beta": 1.0},
+    "latent_20": {"latent_size": 20},
+    "alpha_0": {"alpha": 0.0},
+    "lfpc": {"objective": "lfpc"},
+}
+"""The base is the CPU preset with the paper's beta 0.1, latent 60, alpha 0.95, BC."""
+
+
+def variant_config(name: str, base: TrainConfig, steps: int) -> TrainConfig:
+    changes = dict(VARIANTS[name])
+    model_changes = {k: changes.pop(k) for k in ("latent_size", "alpha") if k in changes}
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, **model_changes), steps=steps, **changes)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    lines = ["| variant | steps | train s | train: norm. length / norm. return / rel. return (clips) | held out: norm. length / norm. return / rel. return (clips) |",
+             "|---|---|---|---|---|"]
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
+    for r in rows:
+        cells = []
+        for split in ("train", "held_out"):
+            s = r[split]
+            cells.append(f"{fmt(s['median_normalized_length'])} / {fmt(s['median_normalized_return'])} / "
+                         f"{fmt(s['median_relative_return'])} ({s['clips']}; {s['clips_with_expert']} with expert)")
+        lines.append(f"| {r['variant']} | {r['steps']} | {r['train_time_s']:.0f} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, REPO_ROOT
+    from npmp_studio.model.imitation import evaluate_library
+    from npmp_studio.model.train import load_model, train
+
+    parser = argparse.ArgumentParser(description="Train and evaluate the paper's ablations")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--dataset", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "datasets")
+    parser.add_argument("--root", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "ablation")
+    parser.add_argument("--figure", type=Path, default=REPO_ROOT / "docs" / "ablation.svg")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(int(os.environ.get("NPMP_THREADS", "2")))
+    rows = []
+    for name in args.variants:
+        config = variant_config(name, CPU_PRESET, args.steps)
+        run_dir = args.root / name
+        train(config, args.dataset, run_dir, progress=False)
+        model, _, meta = load_model(run_dir / "model.pt")
+        library_names = None
+        result = evaluate_library(model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, library_names, progress=False)
+        (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
+        rows.append({"variant": name, "steps": meta["steps"], "train_time_s": meta["train_time_s"], **result["summary"]})
+        print(f"{name}: {result['summary']}", flush=True)
+    args.root.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(dir=args.root, suffix=".tmp")
+    with os.fdopen(handle, "w") as f:
+        json.dump(rows, f, indent=1)
+    os.replace(temp, args.root / "ablation.json")
+    from npmp_studio.figures import grouped_bars_svg
+
+    series = {split.replace("_", " "): [r[split]["median_normalized_return"] for r in rows] for split in ("train", "held_out")}
+    args.figure.write_text(grouped_bars_svg([r["variant"] for r in rows], series, "One-shot imitation: median normalised return"))
+    print(markdown_table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
