@@ -470,17 +470,18 @@ def single_skill(
     return 0
 
 
-def app(library: Path = DEFAULT_LIBRARY, host: str = "127.0.0.1", port: int = 8080) -> int:
-    """Start the web app (viser) on the library.
+def app(library: Path | None = None, model: Path = DEFAULT_MODEL, host: str = "127.0.0.1", port: int = 8080) -> int:
+    """Start the web app (viser): the NPMP-driven humanoid, latent space, optimisation, splicing.
 
     Args:
-        library: Clip library to browse.
+        library: Clip library; default: the references library with a model, else assets/library.h5.
+        model: Trained NPMP; without the file, the app browses the library only.
         host: Interface to bind; 127.0.0.1 unless you mean to share it.
         port: Port of http://HOST:PORT.
     """
     from npmp_studio.app.viewer import run_app
 
-    run_app(library=library, host=host, port=port)
+    run_app(library=library, model=model, host=host, port=port)
     return 0
 
 

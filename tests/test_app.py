@@ -241,6 +241,14 @@ def test_the_view_says_it_is_not_simulated():
     assert TITLE == "Reference (kinematic) motion — not simulated"
 
 
+def test_without_a_model_a_tab_plays_the_reference_itself(app):
+    session = app.new_session(app.server)
+    assert app.model is None
+    assert session.ghost is None and session.imitation is None and session.latent_view is None
+    assert session.rollout.source == "reference" and not session.rollout.simulated
+    assert session.rollout.qpos is session.reference.qpos
+
+
 @pytest.mark.skipif(not DEEPMIMIC_WALK.is_file(), reason=f"no {DEEPMIMIC_WALK}")
 def test_an_imported_deepmimic_walk_plays_with_its_retarget_report(tmp_path):
     studio = Studio(tmp_path / "library.h5")

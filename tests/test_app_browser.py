@@ -8,10 +8,14 @@ import time
 import numpy as np
 import pytest
 
-from npmp_studio.app.viewer import TITLE, StudioApp
+from npmp_studio.app.imitation_panel import OPTIMISE_LABEL
+from npmp_studio.app.rollout import ONE_SHOT, OPTIMISED
+from npmp_studio.app.viewer import MODEL_TITLE, TITLE, StudioApp
 from npmp_studio.clips.library import write_library
+from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES
 
 from test_app import free_port, open_studio, small_clips
+from test_app_model import WALK, open_model_app, write_small_library
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -48,12 +52,12 @@ def browser():
         browser.close()
 
 
-def open_tab(browser, app):
+def open_tab(browser, app, title: str = TITLE):
     """A new tab on the app, once its GUI is up; returns (page, its server-side session)."""
     before = set(app.sessions)
     page = browser.new_page(viewport=VIEWPORT)
     page.goto(app.url)
-    page.get_by_text(TITLE).wait_for(timeout=GUI_TIMEOUT_MS)
+    page.get_by_text(title).wait_for(timeout=GUI_TIMEOUT_MS)
     wait_for(lambda: set(app.sessions) - before, "the tab's session")
     (client_id,) = set(app.sessions) - before
     return page, app.sessions[client_id]
@@ -155,3 +159,43 @@ def test_a_second_tab_browses_on_its_own(app, browser):
     first_page.close()
     wait_for(lambda: first not in app.sessions.values(), "the closed tab's session to go")
     second_page.close()
+
+
+@pytest.fixture(scope="module")
+def model_app(tmp_path_factory):
+    if not (DEFAULT_MODEL.is_file() and DEFAULT_REFERENCES.is_file()):
+        pytest.skip(f"needs the model {DEFAULT_MODEL} and the references {DEFAULT_REFERENCES}")
+    app = open_model_app(write_small_library(tmp_path_factory.mktemp("model_library") / "small.h5"))
+    app.start()
+    yield app
+    app.stop()
+
+
+def test_with_the_model_a_picked_clip_plays_simulated_and_optimising_reports_before_after(
+    model_app, browser
+):
+    app = model_app
+    page, session = open_tab(browser, app, MODEL_TITLE)
+    assert page.get_by_text(TITLE).count() == 0  # no "not simulated" claim
+
+    pick_in_dropdown(page, "Clip", WALK)
+    wait_for(lambda: session.rollout is not None and session.rollout.name == WALK, "the walk's simulation")
+    assert session.rollout.source == ONE_SHOT and session.playback.playing
+    page.get_by_text("Normalized length").wait_for(timeout=GUI_TIMEOUT_MS)
+    page.get_by_text("Tracking reward at step").wait_for(timeout=GUI_TIMEOUT_MS)
+    root = session.scene.nodes[app.body.root_body_id]
+    start = np.array(root.position)
+    before = scene_pixels(page)
+    page.wait_for_timeout(700)
+    assert not np.allclose(root.position, start)
+    assert np.abs(scene_pixels(page) - before).mean() > 0.5, "the 3D view did not change while playing"
+
+    page.get_by_role("button", name=OPTIMISE_LABEL).click()
+    page.get_by_text(f"Optimised {WALK}").wait_for(timeout=GUI_TIMEOUT_MS)  # the before/after table
+    wait_for(lambda: session.rollout.source == OPTIMISED, "the optimised rollout to play")
+    outcome = app.model.optimised(WALK)
+    page.get_by_role("cell", name=f"{outcome.rollout.survived_steps} / {outcome.rollout.total_steps}").first.wait_for(
+        timeout=GUI_TIMEOUT_MS
+    )
+    expect_value(gui_input(page, "Rollout"), OPTIMISED)
+    page.close()

@@ -55,3 +55,13 @@ def test_eval_writes_the_issue_layout(tmp_path):
     for record in result["clips"]:
         assert set(record) >= {"clip", "split", "normalized_length", "relative_return", "normalized_return"}
     assert result["summary"]["held_out"]["clips"] == 1 and result["summary"]["train"]["clips"] == 1
+
+
+def test_eval_runs_on_a_freshly_imported_library_without_experts(tmp_path, small_library):
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--library", str(small_library), "--experts", str(tmp_path / "none.json"), "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert len(result["clips"]) == 3
+    for record in result["clips"]:
+        assert record["relative_return"] is None
+        assert 0.0 <= record["normalized_length"] <= 1.0 and record["normalized_return"] >= 0.0

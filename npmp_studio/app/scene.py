@@ -43,25 +43,38 @@ def add_ground(scene: viser.SceneApi) -> viser.GridHandle:
     )
 
 
-def _add_body_mesh(scene: viser.SceneApi, name: str, mesh: trimesh.Trimesh) -> viser.MeshHandle:
-    """One body's mesh as a viser mesh node, in the colour of its geoms.
+def _add_body_mesh(
+    scene: viser.SceneApi,
+    name: str,
+    mesh: trimesh.Trimesh,
+    *,
+    color: tuple[int, int, int] | None = None,
+    opacity: float | None = None,
+) -> viser.MeshHandle:
+    """One body's mesh as a viser mesh node, in the colour of its geoms unless ``color`` is set.
 
     viser's GLB path (``add_mesh_trimesh``) drops trimesh's vertex colours, so the node takes
     the mesh's mean vertex colour (the humanoid's geoms within one body share a colour).
     """
     rgba_u8 = np.asarray(mesh.visual.vertex_colors, dtype=float).mean(axis=0)  # (4,)
-    opacity = float(rgba_u8[3]) / 255.0
+    if opacity is None:
+        opacity = float(rgba_u8[3]) / 255.0
+    if color is None:
+        color = tuple(int(round(c)) for c in rgba_u8[:3])
     return scene.add_mesh_simple(
         name,
         vertices=np.asarray(mesh.vertices, dtype=np.float32),  # (V, 3) m, body frame
         faces=np.asarray(mesh.faces, dtype=np.uint32),  # (F, 3)
-        color=tuple(int(round(c)) for c in rgba_u8[:3]),
+        color=color,
         opacity=None if opacity >= 1.0 else opacity,
     )
 
 
 class HumanoidScene:
-    """The humanoid's body nodes in one scene (a client's or the server's)."""
+    """The humanoid's body nodes in one scene (a client's or the server's).
+
+    ``color`` and ``opacity`` override every body's material (a translucent reference ghost).
+    """
 
     def __init__(
         self,
@@ -71,6 +84,8 @@ class HumanoidScene:
         *,
         root_body_id: int,
         prefix: str = HUMANOID_NODE,
+        color: tuple[int, int, int] | None = None,
+        opacity: float | None = None,
     ) -> None:
         self._model = model
         self._data = mujoco.MjData(model)
@@ -79,7 +94,10 @@ class HumanoidScene:
         self.body_ids: np.ndarray = np.array(sorted(meshes), dtype=int)
         """(B,) ids of the bodies that have a node, ascending."""
         self.nodes: dict[int, viser.SceneNodeHandle] = {
-            body_id: _add_body_mesh(scene, f"{prefix}/{body_name(model, body_id)}", meshes[body_id])
+            body_id: _add_body_mesh(
+                scene, f"{prefix}/{body_name(model, body_id)}", meshes[body_id],
+                color=color, opacity=opacity,
+            )
             for body_id in self.body_ids
         }
         """{body id: scene node}, posed in world coordinates."""
@@ -109,6 +127,12 @@ class HumanoidScene:
             for body_id, node in self.nodes.items():
                 node.position = self._data.xpos[body_id].copy()
                 node.wxyz = self._data.xquat[body_id].copy()
+
+    def set_visible(self, visible: bool) -> None:
+        """Show or hide every body node."""
+        for node in self.nodes.values():
+            if node.visible != visible:
+                node.visible = visible
 
     def remove(self) -> None:
         """Take the nodes out of the scene."""

@@ -1,16 +1,23 @@
-"""Wiring: a viser server whose every tab browses and plays the clip library on its own.
+"""Wiring: a viser server whose every tab browses the clip library and plays it on its own.
 
 ``StudioApp`` owns the server, the shared (read-only or locked) caches and one clock thread;
-each connected tab gets a ``ViewerSession`` with its own scene nodes, panels and playback.
+each connected tab gets a ``ViewerSession`` (``session.py``) with its own scene nodes, panels
+and playback.
+
+Without a model the tabs play the kinematic reference. With one (a :class:`LatentSession`)
+they play the humanoid simulated by the NPMP beside a translucent ghost of the reference, with
+its scores, the latent map, latent optimisation and splicing; the long work runs on the
+:class:`ModelService`'s threads, never on the UI's.
 
 Usage::
 
-    app = StudioApp(Studio("assets/library.h5"), host="127.0.0.1", port=8080)
+    app = StudioApp(Studio("assets/references.h5"), model=LatentSession(...), port=8080)
     app.start()            # returns at once; serves http://127.0.0.1:8080
     ...
     app.stop()
 
-or, blocking until Ctrl-C, ``run_app("assets/library.h5")``.
+or, blocking until Ctrl-C, ``run_app()`` (the default model and its library when the model
+file exists, else the library alone).
 """
 
 from __future__ import annotations
@@ -19,122 +26,47 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
-import trimesh
 import viser
 
-from npmp_studio.app.camera import FollowCamera
-from npmp_studio.app.clip_browser import ClipBrowser
 from npmp_studio.app.geoms import body_meshes
-from npmp_studio.app.playback import Playback
-from npmp_studio.app.scene import HUMANOID_NODE, HumanoidScene, add_ground
-from npmp_studio.app.transport import TransportPanel
-from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
-from npmp_studio.humanoid import Humanoid, load_humanoid
+from npmp_studio.app.model_service import ModelService
+from npmp_studio.app.scene import HUMANOID_NODE, add_ground
+from npmp_studio.app.session import MODEL_TITLE, TITLE, ViewerSession
+from npmp_studio.clips.trajectory import ClipInfo
+from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_LIBRARY, DEFAULT_MODEL, DEFAULT_REFERENCES
+from npmp_studio.humanoid import load_humanoid
 
 if TYPE_CHECKING:
+    from npmp_studio.analysis.session import LatentSession
     from npmp_studio.facade import Studio
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 DEFAULT_RATE_HZ = 30.0
 """Pose pushes per second to every tab."""
-TITLE = "Reference (kinematic) motion — not simulated"
+DEFAULT_NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+"""Expert nominals that latent optimisation fits (``assets/experts/<clip>.npz``)."""
 _INITIAL_CAMERA_POSITION = (3.0, -3.0, 1.8)
 _INITIAL_CAMERA_LOOK_AT = (0.0, 0.0, 1.0)
 
+__all__ = ["MODEL_TITLE", "TITLE", "StudioApp", "ViewerSession", "build_app", "run_app"]
 _log = logging.getLogger(__name__)
 
 
-class ViewerSession:
-    """One tab: its humanoid nodes, clip browser, transport and follow camera.
-
-    ``target`` is a ``viser.ClientHandle`` (one tab) or the ``viser.ViserServer`` itself (all
-    tabs; handy in tests that need no browser). Sessions sharing a target need their own
-    ``node_prefix`` (scene-tree folder of the body nodes).
-    """
-
-    def __init__(
-        self,
-        target: viser.ClientHandle | viser.ViserServer,
-        *,
-        body: Humanoid,
-        meshes: dict[int, trimesh.Trimesh],
-        clips: list[ClipInfo],
-        categories: list[str],
-        references: Callable[[str], ReferenceTrajectory],
-        node_prefix: str = HUMANOID_NODE,
-    ) -> None:
-        self._target = target
-        self._body = body
-        self._references = references
-        self._lock = threading.RLock()
-        self.reference: ReferenceTrajectory | None = None
-        """The clip being shown; None before any pick (an empty library)."""
-        self.playback = Playback()
-        self._shown: tuple[str, int] | None = None
-        """(clip name, frame index) on the nodes now."""
-        self._closed = False
-
-        gui = target.gui
-        gui.add_markdown(f"### {TITLE}")
-        self.browser = ClipBrowser(gui, clips, categories, on_pick=self.pick)
-        self.transport = TransportPanel(gui, self.playback)
-        with gui.add_folder("View"):
-            self.follow = FollowCamera(gui, getattr(target, "camera", None))
-        self.scene = HumanoidScene(
-            target.scene, body.model, meshes, root_body_id=body.root_body_id, prefix=node_prefix
-        )
-        self.scene.set_qpos(body.standing_qpos())
-        if clips:
-            self.pick(self.browser.clip.value, play=False)
-
-    def pick(self, name: str, *, play: bool = True) -> None:
-        """Show clip ``name`` from its first frame, playing unless ``play`` is False."""
-        reference = self._references(name)
-        with self._lock:
-            self.reference = reference
-            self.playback.load(num_frames=reference.num_frames, dt_s=reference.dt_s)
-            self.playback.playing = play
-            self._shown = None
-            self.browser.show(reference)
-            self.transport.load(duration_s=self.playback.duration_s, dt_s=reference.dt_s)
-        self.tick(0.0)
-
-    def tick(self, wall_dt_s: float) -> None:
-        """Advance playback by ``wall_dt_s`` s of wall time; repose the nodes if the frame moved."""
-        with self._lock:
-            reference = self.reference
-            if reference is None or self._closed:
-                return
-            self.playback.advance(wall_dt_s)
-            frame = self.playback.frame_index
-            if self._shown != (reference.name, frame):
-                with self._target.atomic():
-                    self.scene.set_qpos(reference.qpos[frame])
-                self._shown = (reference.name, frame)
-            self.transport.refresh()
-            self.follow.update(self.scene.root_position)
-
-    def close(self) -> None:
-        """Stop updating (the tab went away); waits for a tick in progress."""
-        with self._lock:
-            self._closed = True
-
-    @property
-    def frame_index(self) -> int:
-        """Frame of the current clip on the nodes now."""
-        return self.playback.frame_index
-
-
 class StudioApp:
-    """The viewer app over a façade; ``start()`` serves it without blocking."""
+    """The viewer app over a façade; ``start()`` serves it without blocking.
+
+    ``model``, a :class:`LatentSession` over the same clips as ``studio``, makes every tab
+    show the simulated humanoid; without it the tabs play the kinematic reference.
+    """
 
     def __init__(
         self,
         studio: "Studio",
         *,
+        model: "LatentSession | None" = None,
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         rate_hz: float = DEFAULT_RATE_HZ,
@@ -150,6 +82,17 @@ class StudioApp:
         self.categories: list[str] = list(studio.categories())
         # The façade's library caches loaded clips behind a lock: one load shared by all tabs.
         self.references = studio.reference
+        self.library_path = Path(studio.library_path)
+        self.model: ModelService | None = None
+        """The NPMP shared by all tabs; None in the library-only viewer."""
+        if model is not None:
+            missing = sorted({clip.name for clip in self.clips} - set(model.clip_names()))
+            if missing:
+                raise ValueError(
+                    f"the model's library {model.library_path} lacks {len(missing)} clips of the "
+                    f"browsed library {studio.library_path}, e.g. {missing[0]!r}; open both on one file"
+                )
+            self.model = ModelService(model)
         self.server: viser.ViserServer | None = None
         self.sessions: dict[int, ViewerSession] = {}
         """{client id: session} of the tabs connected now."""
@@ -181,6 +124,8 @@ class StudioApp:
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
         self.server = server
+        if self.model is not None:
+            self.model.start()  # encodes the library for the latent map, in the background
         self._stop.clear()
         self._clock = threading.Thread(target=self._run_clock, name="studio-clock", daemon=True)
         self._clock.start()
@@ -192,11 +137,16 @@ class StudioApp:
         if self._clock is not None:
             self._clock.join(timeout=5.0)
             self._clock = None
+        with self._sessions_lock:
+            sessions = list(self.sessions.values())
+            self.sessions.clear()
+        for session in sessions:  # a job finishing after this leaves the tab alone
+            session.close()
+        if self.model is not None:
+            self.model.close()
         if self.server is not None:
             self.server.stop()
             self.server = None
-        with self._sessions_lock:
-            self.sessions.clear()
 
     def new_session(
         self,
@@ -213,6 +163,7 @@ class StudioApp:
             categories=self.categories,
             references=self.references,
             node_prefix=node_prefix,
+            model=self.model,
         )
 
     def tick(self, wall_dt_s: float) -> None:
@@ -245,14 +196,48 @@ class StudioApp:
             last = now
 
 
-def run_app(
-    library: str | Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT
-) -> None:
-    """Serve the viewer on ``library`` (an HDF5 clip library) until Ctrl-C."""
+def build_app(
+    library: str | Path | None = None,
+    *,
+    model: str | Path | None = DEFAULT_MODEL,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+) -> StudioApp:
+    """The app (not started) on a library and, when there is one, a trained model.
+
+    With a ``model`` file (the default one if it exists) the tabs show the NPMP simulating the
+    clips of ``library`` (default ``assets/references.h5``, the clips it was trained on);
+    ``model=None``, or no default model file, serves ``library`` (default
+    ``assets/library.h5``) as kinematic references only. A ``model`` named but missing raises
+    FileNotFoundError.
+    """
     from npmp_studio.facade import Studio
 
-    app = StudioApp(Studio(library), host=host, port=port).start()
-    print(f"NPMP Studio viewer on {app.url} (library {library}); Ctrl-C to stop")
+    if model is not None and not Path(model).is_file():
+        if Path(model) != DEFAULT_MODEL:
+            raise FileNotFoundError(f"{model}: no such model file")
+        model = None  # no trained model yet: the library-only viewer
+    if library is None:
+        library = DEFAULT_REFERENCES if model is not None else DEFAULT_LIBRARY
+    session = None
+    if model is not None:
+        from npmp_studio.analysis.session import LatentSession
+
+        session = LatentSession(model, library, DEFAULT_EXPERTS_SUMMARY, DEFAULT_NOMINAL_DIR)
+    return StudioApp(Studio(library), model=session, host=host, port=port)
+
+
+def run_app(
+    library: str | Path | None = None,
+    *,
+    model: str | Path | None = DEFAULT_MODEL,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+) -> None:
+    """Serve :func:`build_app`'s app until Ctrl-C."""
+    app = build_app(library, model=model, host=host, port=port).start()
+    source = "library" if app.model is None else f"model {app.model.session.model_path} on"
+    print(f"NPMP Studio on {app.url} ({source} {app.library_path}); Ctrl-C to stop")
     try:
         while True:
             time.sleep(1.0)
