@@ -399,7 +399,7 @@ def fit_pca(model: Path = DEFAULT_MODEL, library: Path = DEFAULT_REFERENCES) -> 
 
     try:
         session = _session(model, library)
-        projection = fit_projection({name: session.latents(name) for name in session.clip_names()})
+        projection = fit_projection({name: session.latents(name) for name in session.clip_names()}, model_id=session.model_id)
     except (ValueError, FileNotFoundError, OSError) as error:
         print(f"npmp-studio pca: {error}", file=sys.stderr)
         return 2

@@ -20,6 +20,8 @@ class LatentProjection:
     """(3, L)."""
     explained_variance_ratio: np.ndarray
     clips: tuple[str, ...]
+    model_id: str = ""
+    """Which model's latents (data hash and steps): a projection of another model is refitted."""
 
     def project(self, latents: np.ndarray) -> np.ndarray:
         """(T, 3) coordinates of a latent trajectory (T, L)."""
@@ -28,7 +30,8 @@ class LatentProjection:
     def save(self, path: str | Path) -> None:
         path = Path(path)
         payload = {"mean": self.mean.tolist(), "components": self.components.tolist(),
-                   "explained_variance_ratio": self.explained_variance_ratio.tolist(), "clips": list(self.clips)}
+                   "explained_variance_ratio": self.explained_variance_ratio.tolist(), "clips": list(self.clips),
+                   "model_id": self.model_id}
         handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
         with os.fdopen(handle, "w") as f:
             json.dump(payload, f)
@@ -40,13 +43,13 @@ class LatentProjection:
         try:
             data = json.loads(path.read_text())
             return LatentProjection(np.asarray(data["mean"]), np.asarray(data["components"]),
-                                    np.asarray(data["explained_variance_ratio"]), tuple(data["clips"]))
+                                    np.asarray(data["explained_variance_ratio"]), tuple(data["clips"]), data.get("model_id", ""))
         except (OSError, KeyError, json.JSONDecodeError) as error:
             raise ValueError(f"{path}: not a latent projection ({error})") from error
 
 
-def fit_projection(latents_by_clip: dict[str, np.ndarray], components: int = 3) -> LatentProjection:
+def fit_projection(latents_by_clip: dict[str, np.ndarray], components: int = 3, model_id: str = "") -> LatentProjection:
     names = sorted(latents_by_clip)
     stacked = np.concatenate([latents_by_clip[n] for n in names])
     pca = PCA(n_components=components, svd_solver="full").fit(stacked)
-    return LatentProjection(pca.mean_, pca.components_, pca.explained_variance_ratio_, tuple(names))
+    return LatentProjection(pca.mean_, pca.components_, pca.explained_variance_ratio_, tuple(names), model_id)

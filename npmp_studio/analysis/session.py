@@ -3,6 +3,7 @@ commands and the app call it)."""
 
 from __future__ import annotations
 
+import threading
 from functools import cached_property
 from pathlib import Path
 
@@ -33,6 +34,13 @@ class LatentSession:
         self.expert_returns = expert_returns(experts_json)
         self.nominal_dir = None if nominal_dir is None else Path(nominal_dir)
         self._latents: dict[str, np.ndarray] = {}
+        # One lock for the model and the cache: optimisation toggles requires_grad on the shared
+        # networks, so calls from several threads (app tabs) take turns.
+        self._lock = threading.RLock()
+
+    @property
+    def model_id(self) -> str:
+        return f"{self.meta.get('data_hash', '')}:{self.meta.get('steps', '')}"
 
     def clip_names(self) -> list[str]:
         return [info.name for info in self.library.infos()]
@@ -44,18 +52,27 @@ class LatentSession:
     def latents(self, clip: str) -> np.ndarray:
         """One-shot latents (posterior means) of a clip, cached."""
         self.check_clip(clip)
-        if clip not in self._latents:
-            self._latents[clip] = encode_reference(self.model, make_env(self.library.load(clip)))
-        return self._latents[clip]
+        with self._lock:
+            if clip not in self._latents:
+                self._latents[clip] = encode_reference(self.model, make_env(self.library.load(clip)))
+            return self._latents[clip]
+
+    def cached_latents(self) -> dict[str, np.ndarray]:
+        """The one-shot latents computed so far (a copy)."""
+        with self._lock:
+            return dict(self._latents)
 
     def imitate(self, clip: str, latents: np.ndarray | None = None) -> ImitationRun:
         """The decoder in physics on ``clip`` with its one-shot (or the given) latents."""
         env = make_env(self.library.load(clip))
-        return imitate(self.model, env, self.latents(clip) if latents is None else latents)
+        latents = self.latents(clip) if latents is None else latents
+        with self._lock:
+            return imitate(self.model, env, latents)
 
     def optimise(self, clip: str, config: OptimiseConfig = OptimiseConfig()) -> dict:
         self.check_clip(clip)
-        return optimise_clip(self.model, self.library_path, clip, self.nominal_dir, self.expert_returns.get(clip), config)
+        with self._lock:
+            return optimise_clip(self.model, self.library_path, clip, self.nominal_dir, self.expert_returns.get(clip), config)
 
     @cached_property
     def projection(self) -> LatentProjection:
@@ -63,9 +80,11 @@ class LatentSession:
         path = projection_path(self.model_path)
         if path.is_file():
             saved = LatentProjection.load(path)
-            if set(saved.clips) == set(self.clip_names()):
+            if set(saved.clips) == set(self.clip_names()) and saved.model_id == self.model_id:
                 return saved
-        return fit_projection({name: self.latents(name) for name in self.clip_names()})
+        return fit_projection({name: self.latents(name) for name in self.clip_names()}, model_id=self.model_id)
 
     def splice(self, specs: list[str], window: int = 0) -> SpliceResult:
-        return splice(self.model, self.library, [Segment.parse(s) for s in specs], window, self._latents)
+        segments = [Segment.parse(s) for s in specs]
+        with self._lock:
+            return splice(self.model, self.library, segments, window, self._latents)

@@ -76,6 +76,8 @@ class SpliceResult:
     """(survived + 1, nq) the simulated walker."""
     reference_qpos: np.ndarray
     latents: np.ndarray
+    rewards: np.ndarray
+    """(steps run,) the comic reward against the joined reference, per step."""
 
     def as_dict(self) -> dict:
         return {"stayed_up": self.stayed_up, "survived_steps": self.survived_steps, "total_steps": self.total_steps,
@@ -131,7 +133,7 @@ def splice(model: NPMP, library: ClipLibrary, segments: list[Segment], window: i
         records.append({"clip": segment.clip, "start": segment.start, "end": segment.end, "steps_survived": done,
                         "steps": end - begin,
                         "mean_reward": round(float(np.mean(rewards[begin : begin + done])), 4) if done else 0.0})
-    return SpliceResult(survived == len(latents), survived, len(latents), records, qpos, reference_qpos, latents)
+    return SpliceResult(survived == len(latents), survived, len(latents), records, qpos, reference_qpos, latents, rewards)
 
 
 def _run(model: NPMP, env: TrackingEnv, latents: np.ndarray):
