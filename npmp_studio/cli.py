@@ -336,7 +336,6 @@ def optimize_latents(
         iterations: Adam iterations.
         prior_weight: Weight of the AR(1) prior's negative log-density.
     """
-    import numpy as np
 
     from npmp_studio.analysis.optimise import OptimiseConfig
 

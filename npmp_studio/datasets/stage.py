@@ -16,12 +16,12 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from tqdm import tqdm
 
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.datasets.bc import RolloutConfig, roll_out
 from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
 from npmp_studio.experts.stage import load_expert
+from npmp_studio.parallel import run_jobs
 
 FORMAT_BC = "npmp_studio.bc.v1"
 FORMAT_LFPC = "npmp_studio.lfpc.v1"
@@ -109,13 +109,5 @@ def build_datasets(library_path: str | Path, experts_dir: str | Path, out_dir: s
     """BC and LFPC files for every working expert (or ``names``); returns (done, skipped)."""
     working, broken = working_experts(experts_dir, names)
     jobs = [(str(library_path), str(experts_dir), str(out_dir), name, config) for name in working]
-    if workers > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for _ in tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="rollouts", unit="expert", disable=not progress):
-                pass
-    else:
-        for job in tqdm(jobs, desc="rollouts", unit="expert", disable=not progress):
-            _job(job)
+    run_jobs(_job, jobs, workers=workers, desc="rollouts", unit="expert", progress=progress)
     return working, broken

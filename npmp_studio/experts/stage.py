@@ -24,13 +24,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.ilqr import ILQRConfig
 from npmp_studio.experts.mpc import run_expert
 from npmp_studio.humanoid import load_humanoid
+from npmp_studio.parallel import run_jobs
 
 NOISE_LEVELS = (0.05, 0.1)
 FEEDBACK_VERSION = 2
@@ -130,39 +130,6 @@ def _cache_current(path: Path, key: str) -> bool:
         return False  # a file cut short by a kill: redo it
 
 
-def _run_jobs(function, jobs: list, workers: int, desc: str, progress: bool, ray_address: str | None = None) -> None:
-    if ray_address is not None and jobs:
-        _run_on_ray(function, jobs, desc, progress, ray_address)
-    elif workers > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for _ in tqdm(pool.imap_unordered(function, jobs), total=len(jobs), desc=desc, unit="clip", disable=not progress):
-                pass
-    else:
-        for job in tqdm(jobs, desc=desc, unit="clip", disable=not progress):
-            function(job)
-
-
-def _run_on_ray(function, jobs: list, desc: str, progress: bool, address: str) -> None:
-    """Each job a Ray task (one CPU, single-threaded BLAS) on the cluster at ``address``
-    (``auto``, ``ray://host:10001`` or ``local`` for a one-machine cluster). Jobs write their own
-    cache files, so the cluster's workers must see ``work_dir`` (a shared file system)."""
-    try:
-        import ray
-    except ImportError as error:
-        raise RuntimeError("--ray needs the ray package: pip install 'ray>=2.9'") from error
-    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
-             runtime_env={"env_vars": {"OPENBLAS_NUM_THREADS": "1"}})
-    task = ray.remote(num_cpus=1)(function)
-    pending = [task.remote(job) for job in jobs]
-    with tqdm(total=len(pending), desc=f"{desc} (ray)", unit="clip", disable=not progress) as bar:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            ray.get(done)
-            bar.update(len(done))
-
-
 def build_experts(
     library_path: str | Path,
     summary_path: str | Path,
@@ -184,13 +151,14 @@ def build_experts(
     mpc_key = config.mpc_key()
     mpc_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), config) for n in names
                 if not _cache_current(work_dir / f"{n}.npz", mpc_key)]
-    _run_jobs(_mpc_job, mpc_jobs, workers, "experts: MPC", progress, ray_address)
+    run_jobs(_mpc_job, mpc_jobs, workers=workers, desc="experts: MPC", progress=progress, ray_address=ray_address)
     key = config.feedback_key()
     # Clips of this run and earlier ones, as long as their MPC is of the current settings.
     done = sorted(p.stem for p in work_dir.glob("*.npz") if _cache_current(p, mpc_key))
     feedback_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), str(feedback_dir / f"{n}.npz"), config)
                      for n in done if not _cache_current(feedback_dir / f"{n}.npz", key)]
-    _run_jobs(_feedback_job, feedback_jobs, workers, "experts: feedback and noise", progress, ray_address)
+    run_jobs(_feedback_job, feedback_jobs, workers=workers, desc="experts: feedback and noise", progress=progress,
+             ray_address=ray_address)
     records = []
     for name in done:
         with np.load(feedback_dir / f"{name}.npz") as fitted:

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from npmp_studio.clips.features import body_positions
 from npmp_studio.clips.keypoints import KEYPOINT_BODY
@@ -28,6 +27,7 @@ from npmp_studio.clips.library import ClipLibrary, write_library
 from npmp_studio.clips.retarget import keypoint_errors_cm
 from npmp_studio.clips.trajectory import ReferenceTrajectory
 from npmp_studio.humanoid import Humanoid, load_humanoid
+from npmp_studio.parallel import run_jobs
 from npmp_studio.references.contacts import (
     ContactConfig,
     contact_quality,
@@ -175,15 +175,7 @@ def build_references(
     names = list(names or library.names())
     todo = [n for n in names if _load(work_dir / f"{n}.npz", digest) is None]
     jobs = [(str(library.path), n, str(work_dir / f"{n}.npz"), config) for n in todo]
-    if workers > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for _ in tqdm(pool.imap_unordered(_work, jobs), total=len(jobs), desc="references", unit="clip", disable=not progress):
-                pass
-    else:
-        for job in tqdm(jobs, desc="references", unit="clip", disable=not progress):
-            _work(job)
+    run_jobs(_work, jobs, workers=workers, desc="references", progress=progress)
     clips, extras, reports = [], {}, {}
     for name in names:
         clip = library.load(name)

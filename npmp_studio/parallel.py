@@ -1,0 +1,46 @@
+"""Per-clip jobs of a stage: in this process, in local worker processes, or on a Ray cluster.
+
+Every stage's job is a top-level function of one picklable argument that writes its own cache
+file, so the three ways to run are interchangeable and a killed run resumes from the caches.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from tqdm import tqdm
+
+
+def run_jobs(function: Callable, jobs: list, *, workers: int = 1, desc: str, unit: str = "clip",
+             progress: bool = True, ray_address: str | None = None) -> None:
+    if ray_address is not None and jobs:
+        _run_on_ray(function, jobs, desc, unit, progress, ray_address)
+    elif workers > 1 and len(jobs) > 1:
+        import multiprocessing
+
+        # spawn, not fork: MuJoCo and torch state must not be shared with the children.
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for _ in tqdm(pool.imap_unordered(function, jobs), total=len(jobs), desc=desc, unit=unit, disable=not progress):
+                pass
+    else:
+        for job in tqdm(jobs, desc=desc, unit=unit, disable=not progress):
+            function(job)
+
+
+def _run_on_ray(function: Callable, jobs: list, desc: str, unit: str, progress: bool, address: str) -> None:
+    """Each job a Ray task (one CPU, single-threaded BLAS) on the cluster at ``address``
+    (``auto``, ``ray://host:10001`` or ``local`` for a one-machine cluster). Jobs write their own
+    cache files, so the cluster's workers must see the work folder (a shared file system)."""
+    try:
+        import ray
+    except ImportError as error:
+        raise RuntimeError("--ray needs the ray package: pip install 'ray>=2.9'") from error
+    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
+             runtime_env={"env_vars": {"OPENBLAS_NUM_THREADS": "1"}})
+    task = ray.remote(num_cpus=1)(function)
+    pending = [task.remote(job) for job in jobs]
+    with tqdm(total=len(pending), desc=f"{desc} (ray)", unit=unit, disable=not progress) as bar:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            ray.get(done)
+            bar.update(len(done))
