@@ -108,3 +108,4 @@ def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
     stamp = os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns
     _job(job)
     assert os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns == stamp
+

@@ -1,8 +1,10 @@
 """Single-skill policy transfer (paper Sec. 3.1, Fig. 3): is LFPC from one nominal trajectory on
 par with behavioural cloning from hundreds of noisy rollouts?
 
-For one clip's expert: a time-indexed student MLP pi(s_t, phase_t) (proprioception plus the
-clip phase as sin/cos/linear features) is trained (a) by LFPC on the nominal with perturbed
+For one clip's expert: a time-indexed student MLP pi(s_t, phase_t) (s_t: proprioception and
+the reference features - the next 5 reference frames relative to the body, which carry the
+drift from the reference that the expert's feedback corrects and proprioception alone does not
+show - plus the clip phase as sin/cos/linear features) is trained (a) by LFPC on the nominal with perturbed
 copies whose targets are ``a*_t + J_t ds`` and (b) by BC on N noisy rollouts (targets: the
 expert's mean action). Every policy is rolled out in physics 20 times per action-noise level,
 as are the expert (the TVLQR feedback law ``mu_E`` - here the expert *is* the linear-feedback
@@ -59,6 +61,7 @@ class TimeIndexedStudent(nn.Module):
 
 
 def fit_student(proprio: np.ndarray, time_step: np.ndarray, target: np.ndarray, steps: int, config: SingleSkillConfig) -> TimeIndexedStudent:
+    """``proprio``: the student's state input (proprioception and reference features, concatenated)."""
     torch.manual_seed(config.seed)
     student = TimeIndexedStudent(proprio.shape[1], target.shape[1], config.hidden, steps)
     x = torch.from_numpy(proprio.astype(np.float32))
@@ -110,23 +113,24 @@ def single_skill_study(reference: ReferenceTrajectory, expert: Expert, config: S
     lfpc = lfpc_data(reference, expert, LFPCConfig(perturbations=config.lfpc_perturbations, seed=config.seed))
     data_seconds["LFPC (1 nominal)"] = time.perf_counter() - started
     copies, s = lfpc.target.shape[:2]
-    student = fit_student(lfpc.proprio.reshape(copies * s, -1), np.tile(np.arange(s), copies), lfpc.target.reshape(copies * s, -1), steps, config)
+    inputs = np.concatenate([lfpc.proprio, lfpc.reference], -1).reshape(copies * s, -1)
+    student = fit_student(inputs, np.tile(np.arange(s), copies), lfpc.target.reshape(copies * s, -1), steps, config)
     say("LFPC student trained")
     policies["LFPC (1 nominal)"] = _student_policy(student)
     for n in config.bc_rollouts:
         started = time.perf_counter()
         rollouts = roll_out(reference, expert, RolloutConfig(rollouts=n, seed=config.seed))
         data_seconds[f"BC ({n} rollouts)"] = time.perf_counter() - started
-        policies[f"BC ({n} rollouts)"] = _student_policy(fit_student(rollouts.proprio, rollouts.time_step, rollouts.mean_action, steps, config))
+        inputs = np.concatenate([rollouts.proprio, rollouts.reference.astype(np.float32)], -1)
+        policies[f"BC ({n} rollouts)"] = _student_policy(fit_student(inputs, rollouts.time_step, rollouts.mean_action, steps, config))
         say(f"BC {n} student trained")
-    expert_return = None
+    # The yardstick: the expert without noise (deterministic, one rollout is all of them).
+    expert_return = evaluate_policy(reference, expert, policies["expert (= linear feedback)"], 0.0, 1, 0)["return"]
     rows = []
     for name, act in policies.items():
         row = {"policy": name, "data_seconds": round(data_seconds.get(name, 0.0), 2)}
         for noise in config.noise_levels:
             row[str(noise)] = evaluate_policy(reference, expert, act, noise, config.eval_rollouts, config.seed + 101)
-        if expert_return is None:
-            expert_return = row["0.0"]["return"]
         for noise in config.noise_levels:
             row[str(noise)]["relative_return"] = round(row[str(noise)]["return"] / max(expert_return, 1e-9), 4)
         rows.append(row)
@@ -136,8 +140,8 @@ def single_skill_study(reference: ReferenceTrajectory, expert: Expert, config: S
 
 def _student_policy(student: TimeIndexedStudent):
     def act(env, t):
-        proprio, _ = split_observation(env)
+        proprio, reference = split_observation(env)
         phase = torch.from_numpy(phase_features(np.array([t]), student.steps))
-        return student(torch.from_numpy(proprio)[None], phase)[0].numpy()
+        return student(torch.from_numpy(np.concatenate([proprio, reference]))[None], phase)[0].numpy()
 
     return act
