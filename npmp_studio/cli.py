@@ -275,14 +275,14 @@ def evaluate(
     from npmp_studio.model.train import load_model
 
     try:
-        npmp, _, _ = load_model(model)
+        npmp, _, meta = load_model(model)
         if not library.is_file():
             raise FileNotFoundError(f"{library}: no such library")
         known = {info.name for info in ClipLibrary(library).infos()}
         unknown = sorted(set(clip) - known)
         if unknown:
             raise ValueError(f"{library} has no clips {unknown}")
-        result = evaluate_library(npmp, library, experts, list(clip) or None)
+        result = evaluate_library(npmp, library, experts, list(clip) or None, trained_clips=meta.get("clips"))
     except (ValueError, FileNotFoundError, OSError) as error:
         print(f"npmp-studio eval: {error}", file=sys.stderr)
         return 2

@@ -35,18 +35,44 @@ def variant_config(name: str, base: TrainConfig, steps: int) -> TrainConfig:
     return dataclasses.replace(base, model=dataclasses.replace(base.model, **model_changes), steps=steps, **changes)
 
 
+SPLITS = ("trained_on", "held_out")
+
+
 def markdown_table(rows: list[dict]) -> str:
-    lines = ["| variant | steps | train s | train: norm. length / norm. return / rel. return (clips) | held out: norm. length / norm. return / rel. return (clips) |",
-             "|---|---|---|---|---|"]
+    lines = ["| variant | steps | train s | trained-on clips: norm. length / norm. return / rel. return | "
+             "held out: norm. length / norm. return / rel. return |", "|---|---|---|---|---|"]
     fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     for r in rows:
         cells = []
-        for split in ("train", "held_out"):
+        for split in SPLITS:
             s = r[split]
             cells.append(f"{fmt(s['median_normalized_length'])} / {fmt(s['median_normalized_return'])} / "
-                         f"{fmt(s['median_relative_return'])} ({s['clips']}; {s['clips_with_expert']} with expert)")
+                         f"{fmt(s['median_relative_return'])} ({s['clips']} clips, {s['clips_with_expert']} with an expert)")
         lines.append(f"| {r['variant']} | {r['steps']} | {r['train_time_s']:.0f} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
+
+
+def report(root: Path, names: list[str], figure: Path) -> list[dict]:
+    """Table rows and the figure from the runs' saved evaluations."""
+    from npmp_studio.figures import grouped_bars_svg
+    from npmp_studio.model.imitation import summarise
+    from npmp_studio.model.train import load_model
+
+    rows = []
+    for name in names:
+        if not (root / name / "eval.json").is_file():
+            continue
+        _, _, meta = load_model(root / name / "model.pt")
+        records = json.loads((root / name / "eval.json").read_text())["clips"]
+        rows.append({"variant": name, "steps": meta["steps"], "train_time_s": meta["train_time_s"], **summarise(records, meta["clips"])})
+    handle, temp = tempfile.mkstemp(dir=root, suffix=".tmp")
+    with os.fdopen(handle, "w") as f:
+        json.dump(rows, f, indent=1)
+    os.replace(temp, root / "ablation.json")
+    series = {"trained-on clips": [r["trained_on"]["median_normalized_return"] for r in rows],
+              "held out": [r["held_out"]["median_normalized_return"] for r in rows]}
+    figure.write_text(grouped_bars_svg([r["variant"] for r in rows], series, "One-shot imitation: median normalised return", y_max=1.0))
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,29 +88,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "datasets")
     parser.add_argument("--root", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "ablation")
     parser.add_argument("--figure", type=Path, default=REPO_ROOT / "docs" / "ablation.svg")
+    parser.add_argument("--report-only", action="store_true", help="tabulate the runs already evaluated")
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("NPMP_THREADS", "2")))
-    rows = []
-    for name in args.variants:
-        config = variant_config(name, CPU_PRESET, args.steps)
-        run_dir = args.root / name
-        train(config, args.dataset, run_dir, progress=False)
-        model, _, meta = load_model(run_dir / "model.pt")
-        library_names = None
-        result = evaluate_library(model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, library_names, progress=False)
-        (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
-        rows.append({"variant": name, "steps": meta["steps"], "train_time_s": meta["train_time_s"], **result["summary"]})
-        print(f"{name}: {result['summary']}", flush=True)
-    args.root.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=args.root, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(rows, f, indent=1)
-    os.replace(temp, args.root / "ablation.json")
-    from npmp_studio.figures import grouped_bars_svg
-
-    series = {split.replace("_", " "): [r[split]["median_normalized_return"] for r in rows] for split in ("train", "held_out")}
-    args.figure.write_text(grouped_bars_svg([r["variant"] for r in rows], series, "One-shot imitation: median normalised return"))
-    print(markdown_table(rows))
+    if not args.report_only:
+        for name in args.variants:
+            config = variant_config(name, CPU_PRESET, args.steps)
+            run_dir = args.root / name
+            train(config, args.dataset, run_dir, progress=False)
+            model, _, meta = load_model(run_dir / "model.pt")
+            result = evaluate_library(model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, progress=False, trained_clips=meta["clips"])
+            (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
+            print(f"{name}: {result['summary']}", flush=True)
+    print(markdown_table(report(args.root, args.variants, args.figure)))
     return 0
 
 

@@ -115,10 +115,14 @@ def evaluate_clip(model: NPMP, reference: ReferenceTrajectory, expert_return: fl
     }
 
 
-def summarise(records: list[dict]) -> dict:
+def summarise(records: list[dict], trained_clips: list[str] | None = None) -> dict:
+    """Medians per split; with ``trained_clips``, also over the clips the model was trained on
+    (the training split holds clips of every category, the model may have seen a few)."""
+    groups = {split: [r for r in records if r["split"] == split] for split in ("train", "held_out")}
+    if trained_clips is not None:
+        groups["trained_on"] = [r for r in records if r["clip"] in set(trained_clips)]
     summary = {}
-    for split in ("train", "held_out"):
-        chosen = [r for r in records if r["split"] == split]
+    for split, chosen in groups.items():
         relative = [r["relative_return"] for r in chosen if r["relative_return"] is not None]
         summary[split] = {
             "clips": len(chosen),
@@ -131,9 +135,9 @@ def summarise(records: list[dict]) -> dict:
 
 
 def evaluate_library(model: NPMP, library_path: str | Path, experts_json: str | Path | None = None,
-                     clips: list[str] | None = None, progress: bool = True) -> dict:
+                     clips: list[str] | None = None, progress: bool = True, trained_clips: list[str] | None = None) -> dict:
     library = ClipLibrary(library_path)
     names = clips or [info.name for info in library.infos()]
     returns = expert_returns(experts_json)
     records = [evaluate_clip(model, library.load(name), returns.get(name)) for name in tqdm(names, desc="one-shot imitation", unit="clip", disable=not progress)]
-    return {"clips": records, "summary": summarise(records)}
+    return {"clips": records, "summary": summarise(records, trained_clips)}

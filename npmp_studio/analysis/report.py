@@ -1,0 +1,80 @@
+"""The latent tools' numbers for docs/RESULTS.md: latent optimisation on the failed one-shot
+imitations, and splices between clip categories with and without a transition window.
+
+    python -m npmp_studio.analysis.report EVAL_JSON [--model models/npmp.pt] [--pairs 8]
+
+EVAL_JSON: ``npmp-studio eval --json`` of the same model (picks the failed clips).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from npmp_studio.analysis.session import LatentSession
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_REFERENCES
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("evaluation", type=Path)
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    parser.add_argument("--pairs", type=int, default=8, help="splices per category pair")
+    parser.add_argument("--segment", type=int, default=25, help="control steps per segment")
+    parser.add_argument("--window", type=int, default=6)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(2)
+    session = LatentSession(args.model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
+    records = json.loads(args.evaluation.read_text())["clips"]
+    failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
+    optimised = []
+    for clip in failed:
+        result = session.optimise(clip)
+        optimised.append({k: result[k] for k in ("clip", "before", "after", "seconds")})
+        print(f"optimise {clip}: {result['before']['relative_return']} -> {result['after']['relative_return']} ({result['seconds']} s)", flush=True)
+    trained = set(session.meta["clips"])
+    by_category: dict[str, list[str]] = {}
+    for info in session.library.infos():
+        if info.name in trained:
+            by_category.setdefault(info.category, []).append(info.name)
+    rng = np.random.default_rng(0)
+    splices = []
+    for first, second in itertools.product(sorted(by_category), repeat=2):
+        for _ in range(args.pairs):
+            a, b = rng.choice(by_category[first]), rng.choice(by_category[second])
+            la, lb = len(session.latents(a)), len(session.latents(b))
+            if la < args.segment + 1 or lb < args.segment + 1:
+                continue
+            sa, sb = int(rng.integers(0, la - args.segment)), int(rng.integers(0, lb - args.segment))
+            specs = [f"{a}:{sa}-{sa + args.segment}", f"{b}:{sb}-{sb + args.segment}"]
+            for window in (0, args.window):
+                result = session.splice(specs, window)
+                splices.append({"pair": f"{first}->{second}", "specs": specs, "window": window, "stayed_up": result.stayed_up,
+                                "survived_steps": result.survived_steps, "total_steps": result.total_steps})
+    table = {}
+    for s in splices:
+        table.setdefault(s["pair"], {}).setdefault(s["window"], []).append(s["stayed_up"])
+    print("\n| pair | splices | stayed up, no window | stayed up, window %d |" % args.window)
+    print("|---|---|---|---|")
+    for pair, windows in table.items():
+        print(f"| {pair} | {len(windows[0])} | {np.mean(windows[0]):.0%} | {np.mean(windows[args.window]):.0%} |")
+    if optimised:
+        before = [o["before"]["relative_return"] for o in optimised]
+        after = [o["after"]["relative_return"] for o in optimised]
+        print(f"\nlatent optimisation on {len(optimised)} failed clips: median relative return {statistics.median(before):.2f} -> "
+              f"{statistics.median(after):.2f}; median time {statistics.median(o['seconds'] for o in optimised):.1f} s")
+    if args.out is not None:
+        args.out.write_text(json.dumps({"optimised": optimised, "splices": splices}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
