@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 import h5py
+import pytest
 import mujoco
 import numpy as np
 
@@ -109,3 +110,18 @@ def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
     _job(job)
     assert os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns == stamp
 
+
+
+def test_single_skill_lfpc_student_beats_open_loop_under_noise(walk_expert):
+    """Issue 8's check: a time-indexed student trained by LFPC from the one nominal of a walk
+    on which open loop always falls under noise 0.05 falls less and returns more."""
+    from npmp_studio.validation.single_skill import SingleSkillConfig, single_skill_study
+
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    config = SingleSkillConfig(bc_rollouts=(), eval_rollouts=6, noise_levels=(0.05,))
+    study = single_skill_study(_reference("cmu_007_08"), walk_expert, config)
+    rows = {row["policy"]: row["0.05"] for row in study["rows"]}
+    assert rows["open loop"]["fall_rate"] == 1.0
+    assert rows["LFPC (1 nominal)"]["fall_rate"] < rows["open loop"]["fall_rate"]
+    assert rows["LFPC (1 nominal)"]["return"] > rows["open loop"]["return"]
