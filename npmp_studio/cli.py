@@ -469,6 +469,60 @@ def single_skill(
     return 0
 
 
+def train_reuse(
+    task: Literal["go_to_target", "speed"] = "go_to_target",
+    action_space: Literal["latent", "raw"] = "latent",
+    steps: int = 100_000,
+    seed: int = 0,
+    model: Path = DEFAULT_MODEL,
+    library: Path = DEFAULT_REFERENCES,
+    out: Path | None = None,
+    eval_every: int = 5_000,
+    eval_episodes: int = 5,
+    episode_s: float = 10.0,
+) -> int:
+    """Train a high-level policy (SAC) on a reuse task, acting through the frozen NPMP decoder
+    (latent actions) or on joint controls (the raw baseline); paper Sec. 3.3.
+
+    Args:
+        task: go_to_target (sparse: be near a target that then jumps) or speed (a changing
+            forward-speed target).
+        action_space: latent: the policy's action is the NPMP latent z_t; raw: joint controls.
+        steps: Environment steps (one gradient step each after the first 2000).
+        seed: Seed of SAC and of the episodes.
+        model: The NPMP whose decoder is frozen (its proprio statistics normalise both baselines).
+        library: References library with the start clips (the model's training clips).
+        out: Output folder (policy.pt, curve.json, tb/); default runs/reuse/TASK_ACTIONSPACE_sSEED.
+        eval_every: Steps between deterministic evaluations (the learning curve).
+        eval_episodes: Episodes per evaluation.
+        episode_s: Episode length in seconds.
+    """
+    import dataclasses
+
+    from npmp_studio.reuse.env import ReuseEnvConfig
+    from npmp_studio.reuse.train import ReuseTrainConfig, train_reuse as run_reuse
+
+    out = out or DEFAULT_REFERENCES_WORK.parent / "reuse" / f"{task}_{action_space}_s{seed}"
+    try:
+        problems = [m for ok, m in ((steps >= 1, "--steps must be at least 1"), (eval_every >= 1, "--eval-every must be at least 1"),
+                                    (eval_episodes >= 1, "--eval-episodes must be at least 1"), (episode_s > 0, "--episode-s must be > 0"))
+                    if not ok]
+        if problems:
+            raise ValueError("; ".join(problems))
+        for path in (model, library):
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"{path}: no such file")
+        config = ReuseTrainConfig(env=dataclasses.replace(ReuseEnvConfig(), task=task, action_space=action_space, episode_s=episode_s),
+                                  steps=steps, seed=seed, model=str(model), library=str(library),
+                                  eval_every=eval_every, eval_episodes=eval_episodes)
+        meta = run_reuse(config, out)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"npmp-studio train-reuse: {error}", file=sys.stderr)
+        return 2
+    print(f"trained {meta['steps']} steps in {meta['train_time_s']:.0f} s: {Path(out) / 'policy.pt'}; final {meta['final']}")
+    return 0
+
+
 def app(library: Path | None = None, model: Path = DEFAULT_MODEL, host: str = "127.0.0.1", port: int = 8080) -> int:
     """Start the web app (viser): the NPMP-driven humanoid, latent space, optimisation, splicing.
 
@@ -496,6 +550,7 @@ COMMANDS = {
     "splice": splice_latents,
     "pca": fit_pca,
     "single-skill": single_skill,
+    "train-reuse": train_reuse,
     "app": app,
 }
 
