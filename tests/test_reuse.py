@@ -135,3 +135,24 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
     assert main(["train-reuse", "--model", str(tmp_path / "none.pt"), "--out", str(tmp_path / "r")]) == 2
     assert "none.pt: no such file" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+@needs_model
+def test_driver_steers_to_a_clicked_target_and_restarts_after_a_fall():
+    from npmp_studio.reuse.drive import Driver
+    from npmp_studio.reuse.train import HighLevelPolicy
+
+    config = ReuseTrainConfig(env=ReuseEnvConfig(task="go_to_target"), start_clips=(START_CLIP,), hidden=(16,))
+    env = make_env(config)
+    torch.manual_seed(0)
+    driver = Driver(HighLevelPolicy(env.observation_space.shape[0], 60, (16,)), config, env=env)
+    driver.set_target_xy([3.0, -1.0])
+    frame = driver.step()
+    np.testing.assert_allclose(frame.target_xy, [3.0, -1.0])
+    assert frame.latent.shape == (60,) and np.abs(frame.latent).max() <= 2.0
+    with pytest.raises(ValueError, match="no target speed"):
+        driver.set_target_speed(1.0)
+    frames = [driver.step() for _ in range(200)]
+    restarts = [f for f in frames if f.restarted]
+    assert driver.falls == len(restarts) >= 1  # an untrained policy falls; the episode restarts
+    np.testing.assert_allclose(frames[-1].target_xy, [3.0, -1.0])  # and the user's target stays

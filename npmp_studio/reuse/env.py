@@ -125,7 +125,7 @@ class HumanoidTaskEnv(gym.Env):
         features = self.observer.observe(self.data, PROPRIOCEPTION)
         return np.concatenate([features[n] for n in PROPRIOCEPTION])
 
-    def _observe(self) -> np.ndarray:
+    def observe(self) -> np.ndarray:
         self._proprio = self.proprio()
         return np.concatenate([self.decoder.normalise(self._proprio), self.task.observe(self.data)]).astype(np.float32)
 
@@ -145,7 +145,7 @@ class HumanoidTaskEnv(gym.Env):
         self._bad_qacc = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
         self.task.reset(self.rng, self.data)
         self.steps = 0
-        return self._observe(), {"clip": start.clip}
+        return self.observe(), {"clip": start.clip}
 
     def controls(self, action: np.ndarray) -> np.ndarray:
         """Joint controls of the policy's action: through the frozen decoder, or as they are."""
@@ -172,4 +172,4 @@ class HumanoidTaskEnv(gym.Env):
         if fallen or truncated:
             self.task.end()
         info = {"fallen": fallen, **(self.task.metrics() if fallen or truncated else {})}
-        return self._observe(), reward, fallen, truncated, info
+        return self.observe(), reward, fallen, truncated, info

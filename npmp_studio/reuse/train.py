@@ -47,6 +47,8 @@ class ReuseTrainConfig:
     batch_size: int = 256
     learning_starts: int = 2_000
     gamma: float = 0.99
+    train_every: int = 2
+    """Environment steps per gradient step: 2 halves the update cost, which dominates on CPU."""
     hidden: tuple[int, ...] = (256, 256)
     eval_every: int = 5_000
     eval_episodes: int = 5
@@ -191,6 +193,7 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
     sac = SAC(
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=max(config.steps, 1_000),
         learning_starts=min(config.learning_starts, config.steps), batch_size=config.batch_size, gamma=config.gamma,
+        train_freq=config.train_every,
         policy_kwargs={"net_arch": list(config.hidden)}, tensorboard_log=str(out_dir / "tb"), seed=config.seed,
         device="cpu", verbose=0,
     )
