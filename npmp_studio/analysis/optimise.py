@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -30,6 +31,16 @@ class OptimiseConfig:
     learning_rate: float = 0.1
     """60 Adam steps at 0.1 reach the action error of 150 at 0.05 (cmu_007_05: 1.09 -> 0.117 vs 0.113)."""
     prior_weight: float = 1e-3
+
+
+class OptimisationCancelled(Exception):
+    """``should_stop`` said stop: the latents were left unfinished and not run in physics."""
+
+
+StopCheck = Callable[[], bool]
+"""Asked between Adam steps; True stops the optimisation (a user's Cancel)."""
+Progress = Callable[[int, int], None]
+"""Told ``(steps done, steps in all)`` after each Adam step."""
 
 
 @dataclass
@@ -71,8 +82,12 @@ def reference_demonstration(reference: ReferenceTrajectory) -> Demonstration:
     return Demonstration(np.asarray(proprio), np.asarray(actions, np.float32), "reference")
 
 
-def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, config: OptimiseConfig = OptimiseConfig()):
-    """Optimised latents (T, L) and the per-step action error before and after."""
+def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, config: OptimiseConfig = OptimiseConfig(),
+                     *, should_stop: StopCheck | None = None, progress: Progress | None = None):
+    """Optimised latents (T, L) and the per-step action error before and after.
+
+    ``should_stop`` is asked before each Adam step (OptimisationCancelled when it says True);
+    ``progress`` is told the steps done after each."""
     steps = min(len(initial), len(demo.actions))
     proprio = torch.from_numpy(demo.proprio[:steps].astype(np.float32))
     target = torch.from_numpy(demo.actions[:steps])
@@ -87,16 +102,22 @@ def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, conf
 
     with torch.no_grad():
         before = action_error().mean().item()
-    for _ in range(config.iterations):
-        optimiser.zero_grad()
-        prior = (z[0] ** 2).sum() / 2 + ((z[1:] - alpha * z[:-1]) ** 2).sum() / (2 * prior_var)
-        loss = action_error().sum() + config.prior_weight * prior
-        loss.backward()
-        optimiser.step()
-    with torch.no_grad():
-        after = action_error().mean().item()
-    for parameter in model.parameters():
-        parameter.requires_grad_(True)
+    try:
+        for iteration in range(config.iterations):
+            if should_stop is not None and should_stop():
+                raise OptimisationCancelled(f"cancelled after {iteration} of {config.iterations} steps")
+            optimiser.zero_grad()
+            prior = (z[0] ** 2).sum() / 2 + ((z[1:] - alpha * z[:-1]) ** 2).sum() / (2 * prior_var)
+            loss = action_error().sum() + config.prior_weight * prior
+            loss.backward()
+            optimiser.step()
+            if progress is not None:
+                progress(iteration + 1, config.iterations)
+        with torch.no_grad():
+            after = action_error().mean().item()
+    finally:  # a cancel must leave the shared model trainable as it found it
+        for parameter in model.parameters():
+            parameter.requires_grad_(True)
     return z.detach().numpy(), before, after
 
 
@@ -110,15 +131,18 @@ def run_summary(run: ImitationRun, expert_return: float | None) -> dict:
 
 
 def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir: str | Path | None,
-                  expert_return: float | None, config: OptimiseConfig = OptimiseConfig()) -> dict:
-    """One-shot latents, optimised latents, both run in physics: the CLI's record and the latents."""
+                  expert_return: float | None, config: OptimiseConfig = OptimiseConfig(), *,
+                  should_stop: StopCheck | None = None, progress: Progress | None = None) -> dict:
+    """One-shot latents, optimised latents, both run in physics: the CLI's record and the latents.
+    ``should_stop`` and ``progress``: see :func:`optimise_latents`."""
     reference = ClipLibrary(library_path).load(clip)
     started = time.perf_counter()
     env = make_env(reference)
     initial = encode_reference(model, env)
     nominal = None if nominal_dir is None else Path(nominal_dir) / f"{clip}.npz"
     demo = expert_demonstration(reference, nominal) if nominal is not None and nominal.is_file() else reference_demonstration(reference)
-    latents, error_before, error_after = optimise_latents(model, demo, initial, config)
+    latents, error_before, error_after = optimise_latents(model, demo, initial, config,
+                                                          should_stop=should_stop, progress=progress)
     seconds = time.perf_counter() - started
     before, after = imitate(model, env, initial), imitate(model, env, latents)
     return {

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from npmp_studio.analysis.optimise import OptimiseConfig, optimise_clip
+from npmp_studio.analysis.optimise import OptimiseConfig, Progress, StopCheck, optimise_clip
 from npmp_studio.analysis.pca import LatentProjection, fit_projection
 from npmp_studio.analysis.splice import Segment, SpliceResult, splice
 from npmp_studio.clips.library import ClipLibrary
@@ -69,10 +69,14 @@ class LatentSession:
         with self._lock:
             return imitate(self.model, env, latents)
 
-    def optimise(self, clip: str, config: OptimiseConfig = OptimiseConfig()) -> dict:
+    def optimise(self, clip: str, config: OptimiseConfig = OptimiseConfig(), *,
+                 should_stop: StopCheck | None = None, progress: Progress | None = None) -> dict:
+        """Latent optimisation of ``clip`` (``optimise_clip``'s record); ``should_stop`` asked
+        between Adam steps cancels it (OptimisationCancelled)."""
         self.check_clip(clip)
         with self._lock:
-            return optimise_clip(self.model, self.library_path, clip, self.nominal_dir, self.expert_returns.get(clip), config)
+            return optimise_clip(self.model, self.library_path, clip, self.nominal_dir, self.expert_returns.get(clip), config,
+                                 should_stop=should_stop, progress=progress)
 
     @cached_property
     def projection(self) -> LatentProjection:

@@ -21,6 +21,7 @@ from npmp_studio.app.model_service import OptimiseOutcome
 from npmp_studio.app.rollout import FAILED_RELATIVE_RETURN, ONE_SHOT, Rollout
 
 OPTIMISE_LABEL = "Optimise latents"
+CANCEL_LABEL = "Cancel optimisation"
 FAILED_MARK = "FAILED"
 _REWARD_RANGE = (0.0, 1.05)
 """The tracking reward lies in [0, 1]; a little headroom keeps a perfect step in view."""
@@ -77,6 +78,7 @@ class ImitationPanel:
         *,
         on_optimise: Callable[[], None],
         on_source: Callable[[str], None],
+        on_cancel: Callable[[], None] = lambda: None,
     ) -> None:
         self._on_source = on_source
         self._plotted: tuple[int, int] | None = None
@@ -96,8 +98,11 @@ class ImitationPanel:
             self.source = gui.add_dropdown("Rollout", (ONE_SHOT,), hint="Which run plays")
             self.ghost = gui.add_checkbox("Reference ghost", initial_value=True)
             self.optimise = gui.add_button(OPTIMISE_LABEL, icon=viser.Icon.SPARKLES)
+            self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.cancel = gui.add_button(CANCEL_LABEL, icon=viser.Icon.X, color="red", visible=False)
             self.comparison = gui.add_markdown("")
         self.optimise.on_click(lambda _event: on_optimise())
+        self.cancel.on_click(lambda _event: on_cancel())
         self.source.on_update(self._source_picked)
 
     def show_pending(self, what: str) -> None:
@@ -146,11 +151,24 @@ class ImitationPanel:
 
     def show_optimising(self, clip: str) -> None:
         self.optimise.disabled = True
+        self.progress.value = 0.0
+        self.progress.visible = self.cancel.visible = True
+        self.cancel.disabled = False
         self.comparison.content = f"Optimising the latents of {clip}… (about 5 s)"
 
-    def show_comparison(self, outcome: OptimiseOutcome | None) -> None:
+    def show_progress(self, done: int, total: int) -> None:
+        """Adam steps ``done`` of ``total``; the physics runs after the last one."""
+        self.progress.value = 100.0 * done / max(total, 1)
+
+    def show_cancelling(self) -> None:
+        self.cancel.disabled = True
+        self.comparison.content = "Cancelling…"
+
+    def show_comparison(self, outcome: OptimiseOutcome | None, *, note: str = "") -> None:
+        """Before / after of ``outcome`` (or ``note`` alone); ends an optimisation's display."""
         self.optimise.disabled = False
-        self.comparison.content = "" if outcome is None else comparison_markdown(outcome)
+        self.progress.visible = self.cancel.visible = False
+        self.comparison.content = note if outcome is None else comparison_markdown(outcome)
 
     def _source_picked(self, event: viser.GuiEvent) -> None:
         if event.client is not None:  # only a user's pick; show_sources sets it too

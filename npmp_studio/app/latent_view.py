@@ -8,16 +8,23 @@ Usage::
     view.set_tracks(chosen=latents, optimised=None)   # (T, L) latents or None
     view.set_marker(latents[frame])                    # (L,) or None
     view.refresh(service.latent_map(), anchor=root)    # each tick: redraws only on change
+
+A click on a clip's trajectory calls ``on_pick(clip, step)`` (the viewer jumps playback there):
+line segments take no clicks in viser, so the view listens to clicks anywhere in the scene
+(``scene.on_click``, which carries the camera ray) and the point nearest the ray is the one
+meant (:mod:`latent_pick`). A see-through clickable box over the map would do too, but viser
+outlines a hovered clickable node in yellow: a 1.2 m frame over the map at every hover.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 import viser
 
+from npmp_studio.app.latent_pick import PICK_DISTANCE_M, TrackPoint, nearest_track_point
 from npmp_studio.app.model_service import LatentMap
 
 LATENT_MAP_NODE = "/latent_map"
@@ -83,8 +90,13 @@ class LatentMapView:
         *,
         categories: Mapping[str, str],
         prefix: str = LATENT_MAP_NODE,
+        on_pick: Callable[[str, int], None] | None = None,
     ) -> None:
         self._scene = scene
+        self._on_pick = on_pick
+        self.tracks_drawn: dict[str, np.ndarray] = {}
+        """{clip: (T, 3) faint track as drawn, m in the map's frame}: what a click can pick."""
+        self.last_pick: TrackPoint | None = None
         self._prefix = prefix
         self._categories = dict(categories)
         self.colours = category_colours(categories)
@@ -92,6 +104,7 @@ class LatentMapView:
         scene.add_line_segments(
             f"{prefix}/box", box_edges(BOX_SIZE_M), _BOX_COLOUR, thickness=1.0, thickness_units="screen"
         )
+        scene.on_click()(self._clicked)  # a click, not a drag: orbiting the camera is no pick
         self.marker = scene.add_icosphere(
             f"{prefix}/marker", radius=0.025, color=_MARKER_COLOUR, visible=False, cast_shadow=False
         )
@@ -172,6 +185,25 @@ class LatentMapView:
                 self.marker.visible = True
             self._marker_dirty = False
 
+    def world_point(self, clip: str, step: int) -> np.ndarray:
+        """(3,) world position of ``clip``'s track point ``step`` as drawn now."""
+        return np.asarray(self.frame.position, dtype=float) + self.tracks_drawn[clip][step]
+
+    def pick(self, ray_origin: np.ndarray, ray_direction: np.ndarray) -> TrackPoint | None:
+        """The track point a click's ray (world, (3,) each) means; tells ``on_pick``."""
+        origin = np.asarray(ray_origin, dtype=float) - np.asarray(self.frame.position, dtype=float)
+        point = nearest_track_point(origin, ray_direction, self.tracks_drawn, max_distance_m=PICK_DISTANCE_M)
+        if point is None:
+            return None
+        self.last_pick = point
+        if self._on_pick is not None:
+            self._on_pick(point.clip, point.step)
+        return point
+
+    def _clicked(self, event: viser.SceneClickEvent) -> None:
+        if self.frame.visible:
+            self.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+
     def _status(self) -> None:
         latent_map = self._map
         if latent_map.ready:
@@ -187,17 +219,19 @@ class LatentMapView:
         latent_map = self._map
         if not latent_map.ready or not latent_map.tracks:
             return
-        segments, colours = [], []
+        segments, colours, drawn = [], [], {}
         for clip, track in latent_map.tracks.items():
             if len(track) < 2:
                 continue
             rgb = np.array(self.colours.get(self._categories.get(clip, ""), (127, 127, 127)), dtype=float)
             faint = (_FAINT_MIX * rgb + (1.0 - _FAINT_MIX) * 255.0).astype(np.uint8)
-            pieces = track_segments(latent_map.to_box(track) * BOX_SIZE_M)
+            drawn[clip] = latent_map.to_box(track) * BOX_SIZE_M
+            pieces = track_segments(drawn[clip])
             segments.append(pieces)
             colours.append(np.broadcast_to(faint, pieces.shape).copy())
         if not segments:
             return
+        self.tracks_drawn = drawn
         # Re-adding under the same name replaces the node in one message (setting points and
         # colours one after the other would show a frame where their counts differ).
         self._all = self._scene.add_line_segments(

@@ -27,6 +27,7 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
+from npmp_studio.analysis.optimise import Progress, StopCheck
 from npmp_studio.analysis.pca import LatentProjection
 from npmp_studio.analysis.session import LatentSession, projection_path
 from npmp_studio.app.rollout import ONE_SHOT, OPTIMISED, Rollout
@@ -202,14 +203,19 @@ class ModelService:
         with self._lock:
             return self._optimised.get(clip)
 
-    def optimise(self, clip: str) -> OptimiseOutcome:
-        """Optimise ``clip``'s latents (paper eq. 10, ~5 s) and run them in physics, cached."""
+    def optimise(
+        self, clip: str, *, should_stop: StopCheck | None = None, progress: Progress | None = None
+    ) -> OptimiseOutcome:
+        """Optimise ``clip``'s latents (paper eq. 10, ~5 s) and run them in physics, cached.
+
+        ``should_stop`` is asked between Adam steps: True raises OptimisationCancelled (nothing
+        cached); ``progress(done, total)`` follows the steps."""
         cached = self.optimised(clip)
         if cached is not None:
             return cached
         one_shot = self.one_shot(clip)
         with self._optimise_lock:
-            result = self.session.optimise(clip)
+            result = self.session.optimise(clip, should_stop=should_stop, progress=progress)
         run = self.session.imitate(clip, latents=result["latents"])
         rollout = Rollout.from_imitation(
             self.reference(clip), run, result["latents"], source=OPTIMISED,

@@ -26,8 +26,9 @@ import viser
 
 from npmp_studio.app.camera import FollowCamera
 from npmp_studio.app.clip_browser import ClipBrowser
+from npmp_studio.analysis.optimise import OptimisationCancelled
 from npmp_studio.app.imitation_panel import ImitationPanel
-from npmp_studio.app.latent_view import LatentMapView
+from npmp_studio.app.latent_view import LatentMapView, category_colours
 from npmp_studio.app.model_service import ModelService, OptimiseOutcome
 from npmp_studio.app.playback import Playback
 from npmp_studio.app.rollout import ONE_SHOT, OPTIMISED, SPLICE, Rollout
@@ -95,6 +96,9 @@ class ViewerSession:
         self._generation = 0  # bumped by every pick: a simulation that arrives late is dropped
         self._optimising: str | None = None
         self._splicing = False
+        self._cancel_optimise = threading.Event()
+        self._seek_on_arrival: tuple[str, int] | None = None
+        """(clip, control step) to start from when that clip's run arrives (a map click)."""
         self._jobs: list[concurrent.futures.Future[None]] = []
 
         gui = target.gui
@@ -118,12 +122,18 @@ class ViewerSession:
                 prefix=node_prefix + GHOST_SUFFIX, color=GHOST_COLOUR, opacity=GHOST_OPACITY,
             )
             self.ghost.set_visible(False)
-            self.imitation = ImitationPanel(gui, on_optimise=self.optimise, on_source=self.play_source)
-            self.latent_view = LatentMapView(
-                target.scene, gui, categories=model.categories, prefix=node_prefix + "_latent_map"
+            self.imitation = ImitationPanel(
+                gui, on_optimise=self.optimise, on_source=self.play_source, on_cancel=self.cancel_optimise
             )
+            self.latent_view = LatentMapView(
+                target.scene, gui, categories=model.categories, prefix=node_prefix + "_latent_map",
+                on_pick=self.jump,
+            )
+            colours = category_colours(model.categories)
             self.splice = SplicePanel(
-                gui, current_clip=self._current_clip, on_run=self.run_splice, on_error=self._report
+                gui, target.scene, current_clip=self._current_clip, current_step=self._current_step,
+                on_run=self.run_splice, on_error=self._report,
+                colour_of=lambda clip: colours.get(model.categories.get(clip, ""), (127, 127, 127)),
             )
         if clips:
             self.pick(self.browser.clip.value, play=False)
@@ -137,6 +147,8 @@ class ViewerSession:
         """
         reference = self._references(name)
         with self._lock:
+            if self._seek_on_arrival is not None and self._seek_on_arrival[0] != name:
+                self._seek_on_arrival = None  # the user picked another clip since the map click
             self.reference = reference
             self.browser.show(reference)
             self._generation += 1
@@ -165,6 +177,32 @@ class ViewerSession:
                 self._load(rollout, play=True)
         self.tick(0.0)
 
+    def jump(self, clip: str, step: int) -> None:
+        """Play ``clip`` from control step ``step`` (a click on the latent map): seek if it is
+        playing, else pick it and start there when its run arrives."""
+        with self._lock:
+            rollout = self.rollout
+            if rollout is not None and rollout.name == clip and rollout.source != SPLICE:
+                self.playback.seek(step * rollout.dt_s)
+                self.playback.playing = True
+                self._shown = None
+            else:
+                self._seek_on_arrival = (clip, step)
+                rollout = None
+        if rollout is not None:
+            self.tick(0.0)
+        elif clip in self.browser.clip.options and clip != self.browser.clip.value:
+            self.browser.clip.value = clip  # picks it, and the dropdown shows it
+        else:
+            self.pick(clip)
+
+    def cancel_optimise(self) -> None:
+        """Stop the optimisation running now, at its next Adam step."""
+        with self._lock:
+            if self._optimising is not None and self.imitation is not None:
+                self._cancel_optimise.set()
+                self.imitation.show_cancelling()
+
     def optimise(self) -> None:
         """Optimise the current clip's latents on a worker, then play the optimised run."""
         model = self._model
@@ -175,14 +213,25 @@ class ViewerSession:
                 self._report(f"already optimising {self._optimising}")
                 return
             clip = self._optimising = self.reference.name
+            self._cancel_optimise.clear()
             self.imitation.show_optimising(clip)
+        imitation = self.imitation
+
+        def compute() -> OptimiseOutcome | None:
+            try:
+                return model.optimise(
+                    clip, should_stop=self._cancel_optimise.is_set,
+                    progress=lambda done, total: imitation.show_progress(done, total),
+                )
+            except OptimisationCancelled:
+                return None
 
         def failed() -> None:
             self._optimising = None
             if self.imitation is not None:
                 self.imitation.show_comparison(None)
 
-        self._start(f"Optimising {clip}", lambda: model.optimise(clip), self._optimised_arrived, failed)
+        self._start(f"Optimising {clip}", compute, self._optimised_arrived, failed)
 
     def run_splice(self, specs: list[str], window: int) -> None:
         """Run the splice ``specs`` ("clip:start-end") with a transition ``window`` on a worker."""
@@ -261,6 +310,10 @@ class ViewerSession:
         self.rollout = rollout
         self.playback.load(num_frames=rollout.num_frames, dt_s=rollout.dt_s)
         self.playback.playing = play
+        if self._seek_on_arrival is not None and self._seek_on_arrival[0] == rollout.name:
+            self.playback.seek(self._seek_on_arrival[1] * rollout.dt_s)
+            self.playback.playing = True
+            self._seek_on_arrival = None
         self._shown = None
         self.transport.load(duration_s=self.playback.duration_s, dt_s=rollout.dt_s)
         if self.imitation is not None and rollout.simulated:
@@ -293,9 +346,12 @@ class ViewerSession:
         self.splice.suggest(rollout.total_steps or 1)
         self._load(rollout, play=play)
 
-    def _optimised_arrived(self, outcome: OptimiseOutcome) -> None:
+    def _optimised_arrived(self, outcome: OptimiseOutcome | None) -> None:
         assert self.imitation is not None
         self._optimising = None
+        if outcome is None:  # cancelled
+            self.imitation.show_comparison(None, note="Optimisation cancelled.")
+            return
         current = self.rollouts.get(ONE_SHOT)
         if current is None or current.name != outcome.result["clip"]:
             self.imitation.show_comparison(None)  # the user moved on; the result stays cached
@@ -313,6 +369,14 @@ class ViewerSession:
 
     def _current_clip(self) -> str | None:
         return None if self.reference is None else self.reference.name
+
+    def _current_step(self) -> int | None:
+        """Control step of the current clip on show (None while a splice or nothing plays)."""
+        with self._lock:
+            rollout = self.rollout
+            if rollout is None or self.reference is None or rollout.name != self.reference.name:
+                return None
+            return self.playback.frame_index
 
     def _start(
         self,
