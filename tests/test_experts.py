@@ -52,6 +52,27 @@ def test_one_solve_lowers_the_tracking_cost(tracker):
     assert gain.shape == (56, solver.nx)
 
 
+def test_body_position_cost_gradient_matches_finite_differences(tracker):
+    """The Gauss-Newton body term: its gradient in the tangent space is the cost's derivative."""
+    solver, state, _ = tracker
+    assert solver.config.body_positions > 0 and solver.ref_bodies.shape == (len(solver.ref_qpos), 31, 3)
+    moved = state.copy()
+    moved[:3] += [0.03, -0.02, 0.01]  # off the reference, so the gradient is not zero
+    moved[10] += 0.1
+    cost, grad, hess = solver._body_terms(moved, 5, 10.0)
+    assert cost > 0 and hess.shape == (solver.nv, solver.nv)
+    nq = solver.model.nq
+    import mujoco
+
+    for index in (0, 2, 4, 12, 30):
+        tangent = np.zeros(solver.nv)
+        tangent[index] = 1e-6
+        bumped = moved.copy()
+        mujoco.mj_integratePos(solver.model, bumped[:nq], tangent, 1.0)
+        numeric = (solver._body_terms(bumped, 5, 10.0)[0] - cost) / 1e-6
+        assert numeric == pytest.approx(grad[index], rel=1e-3, abs=1e-4)
+
+
 def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     require_data()
     import json

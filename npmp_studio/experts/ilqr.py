@@ -37,6 +37,12 @@ class ILQRConfig:
     joint_velocities: float = 0.01
     control: float = 0.3
     """Weight of the control's deviation from the feed-forward nominal."""
+    body_positions: float = 10.0
+    """Weight on the world positions of the 31 bodies dm_control's termination error counts
+    (Gauss-Newton term through their Jacobians; 0 turns it off). The failing experts' nominals
+    came within 0.01-0.1 of the termination threshold through body-position drift the
+    state-space cost let through; on cmu_007_05 this term took the MPC's mean reward from 0.50
+    to 0.84 and the feedback expert's falls under noise 0.05 from 85% to 0% (docs/RESULTS.md)."""
     terminal_factor: float = 3.0
     regularisation: float = 1e-3
     fd_eps: float = 1e-6
@@ -63,6 +69,9 @@ class Tracker:
         weights[self.nv + 3 : self.nv + 6] = config.root_angular_velocity
         weights[self.nv + 6 : 2 * self.nv] = config.joint_velocities
         self.state_weights = weights
+        self.tracked = body.tracking_body_ids
+        self.ref_bodies = self._reference_body_positions() if config.body_positions > 0 else None
+        self._jacp = np.zeros((3, self.nv))
         self._a = np.zeros((self.nx, self.nx))
         self._b = np.zeros((self.nx, self.nu))
 
@@ -100,12 +109,39 @@ class Tracker:
         return self._get(), a_total, b_total
 
     # -- cost ------------------------------------------------------------------------------
+    def _reference_body_positions(self) -> np.ndarray:
+        """(T, 31, 3) world positions of the tracked bodies along the reference."""
+        out = np.zeros((len(self.ref_qpos), len(self.tracked), 3))
+        for k, qpos in enumerate(self.ref_qpos):
+            self.data.qpos[:] = qpos
+            mujoco.mj_kinematics(self.model, self.data)
+            out[k] = self.data.xpos[self.tracked]
+        return out
+
+    def _body_terms(self, state, k, weight):
+        """Cost, gradient and Gauss-Newton Hessian of the tracked bodies' position error."""
+        self.data.qpos[:] = state[: self.model.nq]
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        residual = self.data.xpos[self.tracked] - self.ref_bodies[min(k, len(self.ref_bodies) - 1)]
+        jac = np.zeros((3 * len(self.tracked), self.nv))
+        for i, body_id in enumerate(self.tracked):
+            mujoco.mj_jacBody(self.model, self.data, self._jacp, None, body_id)
+            jac[3 * i : 3 * i + 3] = self._jacp
+        r = residual.ravel()
+        return 0.5 * weight * r @ r, weight * jac.T @ r, weight * jac.T @ jac
+
     def _cost_terms(self, state, control, k, terminal=False):
         dx = self.deviation(state, k)
         factor = self.config.terminal_factor if terminal else 1.0
         w = self.state_weights * factor
         cost = 0.5 * dx @ (w * dx)
         lx, lxx = w * dx, np.diag(w)
+        if self.ref_bodies is not None:
+            body_cost, body_grad, body_hess = self._body_terms(state, k, self.config.body_positions * factor)
+            cost += body_cost
+            lx[: self.nv] += body_grad
+            lxx[: self.nv, : self.nv] += body_hess
         if control is None:
             return cost, lx, lxx, None, None
         du = control - self.ref_ctrl[min(k, len(self.ref_ctrl) - 1)]

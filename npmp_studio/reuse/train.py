@@ -208,6 +208,9 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
             if key != "steps":
                 sac.logger.record(f"eval/{key}", value)
         _atomic_write(out_dir / "curve.json", lambda temp: Path(temp).write_text(json.dumps(curve, indent=1)))
+        # The policy of every evaluation: a run stopped early still leaves its latest actor.
+        save_policy(out_dir / "policy.pt", sac, config, env, {"steps": row["steps"], "final": row, "torch": torch.__version__,
+                                                               "train_time_s": row["wall_s"]})
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
