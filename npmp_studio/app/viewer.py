@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import viser
 
 from npmp_studio.app.geoms import body_meshes
+from npmp_studio.app.lighting import configure_lighting
 from npmp_studio.app.model_service import ModelService
 from npmp_studio.app.scene import HUMANOID_NODE, add_ground
 from npmp_studio.app.session import MODEL_TITLE, TITLE, ViewerSession
@@ -121,6 +122,7 @@ class StudioApp:
         server.initial_camera.position = _INITIAL_CAMERA_POSITION
         server.initial_camera.look_at = _INITIAL_CAMERA_LOOK_AT
         add_ground(server.scene)
+        configure_lighting(server.scene)  # no HDRI: its prefilter delayed the first frame ~10 s
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
         self.server = server
