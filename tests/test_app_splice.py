@@ -18,6 +18,7 @@ from npmp_studio.analysis.optimise import OptimisationCancelled, OptimiseConfig,
 from npmp_studio.app.latent_pick import nearest_track_point
 from npmp_studio.app.rollout import ONE_SHOT, SPLICE
 from npmp_studio.app.splice_board import DropOutcome
+from npmp_studio.app.splice_board_view import DRAG_DEPTH_M
 from npmp_studio.app.splice_panel import MARK_END, MARK_START
 from npmp_studio.model.imitation import encode_reference, make_env
 
@@ -70,6 +71,36 @@ def test_segments_marked_on_the_clip_and_dropped_on_the_board_are_spliced(app, d
     assert f"{verdict}**: survived {result.survived_steps} of {result.total_steps}" in panel.result.content
     panel._mark(MARK_START)  # a splice plays: no step of a library clip to mark
     assert "no clip of the library" in session.last_error
+
+
+class _Drag:
+    """The fields of a viser.SceneNodeDragEvent that the board reads (world m)."""
+
+    def __init__(self, phase: str, start: np.ndarray, end: np.ndarray) -> None:
+        self.phase, self.start_position, self.end_position = phase, tuple(start), tuple(end)
+
+
+def test_a_dragged_box_follows_the_pointer_and_its_drop_lands_where_it_is_let_go(app):
+    session = app.new_session(app.server, node_prefix="/drag")
+    assert session.wait(JOB_TIMEOUT_S)
+    panel = session.splice
+    view, layout, pose = panel.view, panel.board.layout, panel.view.pose
+    item = panel.add_to_palette(WALK, 0, 20)
+    box = view.boxes[item.uid]
+    rest = np.array(box.position)
+    grab = pose.to_world(rest + [0.05, -layout.box_depth_m / 2.0, 0.02])  # off-centre, front face
+    pointer = pose.to_world([0.3, -0.2, layout.timeline_v_m + 0.02])       # over the strip
+    view._drag(item.uid, _Drag("start", grab, grab))
+    view._drag(item.uid, _Drag("update", grab, pointer))
+    # The box keeps the grab offset, rides in front of the board, and has not dropped yet.
+    np.testing.assert_allclose(box.position, [0.25, DRAG_DEPTH_M, layout.timeline_v_m], atol=1e-9)
+    assert panel.specs == []
+    view._drag(item.uid, _Drag("end", pointer, pointer))
+    assert panel.last_drop is DropOutcome.INSERTED and panel.specs == [f"{WALK}:0-20"]
+    np.testing.assert_allclose(box.position, rest)  # the palette box went home; a copy is on the strip
+    (slot,) = panel.board.timeline_slots(window=0)
+    np.testing.assert_allclose(view.boxes[slot.item.uid].position, [slot.u, 0.0, slot.v])
+    assert session.splice.view.frame.name == "/drag_splice_board"  # each tab its own board
 
 
 def test_a_pick_on_the_latent_map_jumps_to_that_clip_and_step(app):

@@ -134,6 +134,7 @@ class ViewerSession:
                 gui, target.scene, current_clip=self._current_clip, current_step=self._current_step,
                 on_run=self.run_splice, on_error=self._report,
                 colour_of=lambda clip: colours.get(model.categories.get(clip, ""), (127, 127, 127)),
+                board_prefix=node_prefix + "_splice_board",
             )
         if clips:
             self.pick(self.browser.clip.value, play=False)

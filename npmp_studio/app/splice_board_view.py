@@ -145,14 +145,13 @@ class SpliceBoardView:
             grabbed = self.pose.to_local(np.asarray(event.start_position))
             self._grab[uid] = np.asarray(box.position, dtype=float) - grabbed
             return
-        offset = self._grab.get(uid)
+        offset = self._grab.get(uid) if event.phase == "update" else self._grab.pop(uid, None)
         if offset is None:
             return  # a drag that began before this box was (re)built
         centre = pointer + offset
         if event.phase == "update":
             box.position = np.array([centre[0], DRAG_DEPTH_M, centre[2]])
             return
-        del self._grab[uid]
         rest = self._rest.get(uid)
         if rest is not None:
             box.position = rest  # render() then moves it wherever the drop put it

@@ -26,7 +26,7 @@ import viser
 from npmp_studio.analysis.splice import Segment
 from npmp_studio.app.rollout import Rollout
 from npmp_studio.app.splice_board import DropOutcome, Item, SpliceBoard, UnknownItem
-from npmp_studio.app.splice_board_view import SpliceBoardView
+from npmp_studio.app.splice_board_view import BOARD_NODE, SpliceBoardView
 
 RUN_LABEL = "Run splice"
 ADD_LABEL = "Add to palette"
@@ -50,6 +50,7 @@ class SplicePanel:
         on_error: Callable[[str], None],
         current_step: Callable[[], int | None] = lambda: None,
         colour_of: Callable[[str], tuple[int, int, int]] | None = None,
+        board_prefix: str = BOARD_NODE,
     ) -> None:
         self._current_clip = current_clip
         self._current_step = current_step
@@ -78,7 +79,7 @@ class SplicePanel:
         self.view: SpliceBoardView | None = None
         if scene is not None:
             kwargs = {} if colour_of is None else {"colour_of": colour_of}
-            self.view = SpliceBoardView(scene, on_drop=self.dropped, **kwargs)
+            self.view = SpliceBoardView(scene, on_drop=self.dropped, prefix=board_prefix, **kwargs)
         self.mark.on_click(lambda event: self._mark(str(event.target.value)))
         self.add_button.on_click(lambda _event: self._add_current())
         self.actions.on_click(lambda event: self._act(str(event.target.value)))
