@@ -127,15 +127,22 @@ def _actor_weights(sac) -> dict[str, torch.Tensor]:
     return weights
 
 
-def save_policy(path: Path, sac, config: ReuseTrainConfig, env: HumanoidTaskEnv, meta: dict) -> None:
+def write_policy(path: str | Path, weights: dict[str, torch.Tensor], sizes: tuple[int, int], config: ReuseTrainConfig,
+                 meta: dict) -> None:
+    """The deterministic actor's weights with its configuration, written atomically."""
     payload = {
         "format": POLICY_FORMAT,
         "config": json.dumps(config.to_dict()),
-        "sizes": [int(env.observation_space.shape[0]), int(env.action_space.shape[0])],
-        "state_dict": _actor_weights(sac),
+        "sizes": [int(sizes[0]), int(sizes[1])],
+        "state_dict": weights,
         "meta": json.dumps(meta),
     }
-    _atomic_write(path, lambda temp: torch.save(payload, temp))
+    _atomic_write(Path(path), lambda temp: torch.save(payload, temp))
+
+
+def save_policy(path: Path, sac, config: ReuseTrainConfig, env: HumanoidTaskEnv, meta: dict) -> None:
+    sizes = (env.observation_space.shape[0], env.action_space.shape[0])
+    write_policy(path, _actor_weights(sac), sizes, config, meta)
 
 
 def load_policy(path: str | Path) -> tuple[HighLevelPolicy, ReuseTrainConfig, dict]:
