@@ -129,6 +129,25 @@ class ClipBrowser:
         self._update_count(len(matches))
         self.clip.options = self._options(matches)  # picks the first match if the pick left
 
+    def add(self, info: ClipInfo, *, select: bool = False) -> None:
+        """Offer one more clip (an upload; replaces a clip of the same name), and with
+        ``select`` pick it, clearing the filters that would hide it."""
+        self._clips = [clip for clip in self._clips if clip.name != info.name] + [info]
+        if select:
+            # Widening the filters first keeps the current pick (it still matches), so only
+            # the final pick below starts a simulation.
+            if self.search.value and info not in self.matches:
+                self.search.value = ""
+            if self.category.value not in (ALL, info.category):
+                self.category.value = ALL
+            if self.split.value not in (ALL, info.split):
+                self.split.value = ALL
+        self.refilter()
+        if select and self.clip.value == info.name:
+            self._on_pick(info.name)  # the same name again (a re-upload): setting it would not fire
+        elif select:
+            self.clip.value = info.name
+
     def show(self, reference: ReferenceTrajectory) -> None:
         """Fill the card with ``reference``'s metadata."""
         self.card.content = clip_markdown(reference)

@@ -33,6 +33,7 @@ from npmp_studio.app.model_service import ModelService, OptimiseOutcome
 from npmp_studio.app.playback import Playback
 from npmp_studio.app.rollout import ONE_SHOT, OPTIMISED, SPLICE, Rollout
 from npmp_studio.app.scene import HUMANOID_NODE, HumanoidScene
+from npmp_studio.app.session_tools import SessionTools
 from npmp_studio.app.splice_panel import SplicePanel
 from npmp_studio.app.transport import TransportPanel
 from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
@@ -136,6 +137,11 @@ class ViewerSession:
                 colour_of=lambda clip: colours.get(model.categories.get(clip, ""), (127, 127, 127)),
                 board_prefix=node_prefix + "_splice_board",
             )
+        self.tools = SessionTools(
+            host=self, target=target, lock=self._lock, body=body, meshes=meshes, node_prefix=node_prefix,
+            model=model, report=self._report,
+        )
+        """Import, export, the expert's humanoid and error colours (``session_tools.py``)."""
         if clips:
             self.pick(self.browser.clip.value, play=False)
 
@@ -146,7 +152,8 @@ class ViewerSession:
 
         With a model the simulation runs on a worker; its rollout plays when it arrives.
         """
-        reference = self._references(name)
+        imported = self.tools.imported_clip(name)  # an upload of this tab: not in the library
+        reference = imported.reference if imported is not None else self._references(name)
         with self._lock:
             if self._seek_on_arrival is not None and self._seek_on_arrival[0] != name:
                 self._seek_on_arrival = None  # the user picked another clip since the map click
@@ -165,7 +172,7 @@ class ViewerSession:
         model = self._model
         self._start(
             f"Simulating {name}",
-            lambda: model.one_shot(name),
+            (lambda: imported.rollout) if imported is not None else (lambda: model.one_shot(name)),
             lambda rollout: self._one_shot_arrived(generation, rollout, play),
             wanted=lambda: generation == self._generation,  # typing in Search picks many clips
         )
@@ -306,6 +313,7 @@ class ViewerSession:
         if self.latent_view is not None:
             index = rollout.latent_index(frame)
             self.latent_view.set_marker(None if index is None else rollout.latents[index])
+        self.tools.pose(rollout, frame)
 
     def _load(self, rollout: Rollout, *, play: bool) -> None:
         self.rollout = rollout
