@@ -51,8 +51,11 @@ def free_port() -> int:
 
 
 def _listening(port: int) -> bool:
+    """Whether the app answers HTTP (a bare TCP probe would make viser log a bad handshake)."""
+    import urllib.request
+
     try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=0.5):
             return True
     except OSError:
         return False
@@ -83,7 +86,7 @@ def measure_once(browser, port: int, screenshot: Path | None) -> tuple[float, st
     page = browser.new_page(viewport=VIEWPORT)
     try:
         url = f"http://127.0.0.1:{port}"
-        # The server listens once the app has loaded everything; polling the port directly
+        # The server listens once the app has loaded everything; polling it over plain HTTP
         # (not with page.goto) keeps Chromium's retry back-off out of the measurement.
         while not _listening(port):
             if time.perf_counter() - started > _TIMEOUT_S or app.poll() is not None:

@@ -345,3 +345,23 @@ def test_a_clip_without_gains_in_the_work_folder_fits_them_along_the_shipped_nom
     assert run.survived_steps == run.total_steps == 37 and float(np.mean(run.rewards)) > 0.6
     with pytest.raises(FileNotFoundError, match="has no expert"):
         find_expert("deepmimic_dance_spin", work_dir=tmp_path, nominal_dir=nominals)
+
+
+def test_background_work_waits_for_a_quiet_period_after_the_last_poke():
+    import threading
+    import time
+
+    from npmp_studio.app.startup import DeferredStart
+
+    started = threading.Event()
+    deferred = DeferredStart(started.set, quiet_s=0.3)
+    deferred.poke()
+    time.sleep(0.2)
+    deferred.poke()  # a tab connected: another 0.3 s
+    time.sleep(0.2)
+    assert not started.is_set()
+    assert started.wait(1.0) and deferred.started
+    cancelled = DeferredStart(lambda: pytest.fail("started after cancel"), quiet_s=0.05)
+    cancelled.poke()
+    cancelled.cancel()
+    time.sleep(0.15)

@@ -55,6 +55,11 @@ def rollout_npz(rollout: Rollout, *, model_id: str = "") -> bytes:
     return buffer.getvalue()
 
 
+def human_size(num_bytes: int) -> str:
+    """``"740 KB"`` or ``"2.1 MB"``."""
+    return f"{num_bytes / 2**20:.1f} MB" if num_bytes >= 2**20 else f"{max(num_bytes, 1) / 1024:.0f} KB"
+
+
 def export_name(rollout: Rollout, extension: str) -> str:
     """``<clip>_<source>.<extension>``, with anything unsafe in a file name replaced by ``_``
     (a splice's name holds ``:`` and spaces)."""

@@ -26,8 +26,8 @@ class LightingConfig:
     """Hemisphere fill on top of viser's default (directional, shadow-casting) lights."""
 
     sky_rgb: tuple[int, int, int] = (255, 255, 255)
-    ground_rgb: tuple[int, int, int] = (110, 110, 110)
-    hemisphere_intensity: float = 2.2
+    ground_rgb: tuple[int, int, int] = (150, 140, 130)
+    hemisphere_intensity: float = 3.0
     """Chosen by eye so the humanoid's material reads as it does under the HDRI."""
     shadows: bool = True
 

@@ -30,7 +30,7 @@ import viser
 
 from npmp_studio.analysis.body_error import ErrorColourScale
 from npmp_studio.app.body_colouring import BodyColouring, legend_markdown
-from npmp_studio.app.export import export_name, rollout_npz
+from npmp_studio.app.export import export_name, human_size, rollout_npz
 from npmp_studio.app.export_panel import ExportPanel
 from npmp_studio.app.expert_view import ExpertView
 from npmp_studio.app.import_panel import ImportPanel
@@ -160,10 +160,13 @@ class SessionTools:
             if self.colour.value and ghost is not None and rollout.simulated:
                 self.colouring.apply(rollout.body_qpos(frame), ghost)
                 worst = float(self.colouring.errors_cm.max()) if self.colouring.errors_cm is not None else 0.0
-                self.legend.content = f"{legend_markdown(self.config.colours)}; worst body now {worst:.1f} cm"
+                text = f"{legend_markdown(self.config.colours)}; worst body now {worst:.0f} cm"
+                if self.legend.content != text:  # whole cm: not a GUI message every frame
+                    self.legend.content = text
             else:
                 self.colouring.restore()
-                self.legend.content = ""
+                if self.legend.content:
+                    self.legend.content = ""
         if self.expert is not None:
             run = self.expert.run
             if run is not None and (run.clip != rollout.name or rollout.source not in (ONE_SHOT, OPTIMISED)):
@@ -274,7 +277,7 @@ class SessionTools:
                 self._report(f"Export of {name} failed: {error}")
             else:
                 self._send(name, data)
-                self.export_panel.show_done(f"Sent {name} ({len(data) / MIB:.1f} MB)")
+                self.export_panel.show_done(f"Sent {name} ({human_size(len(data))})")
             finally:
                 with self._lock:
                     self._exporting = False

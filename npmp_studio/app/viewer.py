@@ -35,6 +35,7 @@ from npmp_studio.app.lighting import configure_lighting
 from npmp_studio.app.model_service import ModelService
 from npmp_studio.app.scene import HUMANOID_NODE, add_ground
 from npmp_studio.app.session import MODEL_TITLE, TITLE, ViewerSession
+from npmp_studio.app.startup import DeferredStart
 from npmp_studio.clips.trajectory import ClipInfo
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_LIBRARY, DEFAULT_MODEL, DEFAULT_REFERENCES
 from npmp_studio.humanoid import load_humanoid
@@ -100,6 +101,8 @@ class StudioApp:
         self._sessions_lock = threading.Lock()
         self._stop = threading.Event()
         self._clock: threading.Thread | None = None
+        self._latent_map: DeferredStart | None = None
+        """Starts the library encoding once start-up and new tabs are done (``startup.py``)."""
 
     @property
     def port(self) -> int:
@@ -127,7 +130,9 @@ class StudioApp:
         server.on_client_disconnect(self._disconnect)
         self.server = server
         if self.model is not None:
-            self.model.start()  # encodes the library for the latent map, in the background
+            # Encodes the library for the latent map in the background, once things are quiet.
+            self._latent_map = DeferredStart(self.model.start)
+            self._latent_map.poke()
         self._stop.clear()
         self._clock = threading.Thread(target=self._run_clock, name="studio-clock", daemon=True)
         self._clock.start()
@@ -136,6 +141,8 @@ class StudioApp:
     def stop(self) -> None:
         """Stop the clock and the server."""
         self._stop.set()
+        if self._latent_map is not None:
+            self._latent_map.cancel()
         if self._clock is not None:
             self._clock.join(timeout=5.0)
             self._clock = None
@@ -179,6 +186,8 @@ class StudioApp:
                 _log.exception("tick of a viewer tab failed")
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        if self._latent_map is not None:
+            self._latent_map.poke()  # the tab draws its first frames first
         session = self.new_session(client)
         with self._sessions_lock:
             self.sessions[client.client_id] = session
