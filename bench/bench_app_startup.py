@@ -95,8 +95,11 @@ def measure_once(browser, port: int, screenshot: Path | None) -> tuple[float, st
         page.goto(url, wait_until="commit")
         served = time.perf_counter() - started
         while True:
-            png = page.screenshot(clip=SCENE_REGION)
-            if body_pixels(png) >= _MIN_BODY_PIXELS:
+            try:
+                png = page.screenshot(clip=SCENE_REGION)
+            except Exception:  # Chromium under heavy load now and then fails one capture
+                png = b""
+            if png and body_pixels(png) >= _MIN_BODY_PIXELS:
                 elapsed = time.perf_counter() - started
                 break
             if time.perf_counter() - started > _TIMEOUT_S:

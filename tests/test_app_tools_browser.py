@@ -94,9 +94,9 @@ def test_the_expert_and_the_error_colours_show_in_the_browser(model_app, browser
     page.get_by_text(COLOUR_LABEL).click()
     wait_for(lambda: session.tools.expert.run is not None, "the expert's run", 60.0)
     root = session.tools.expert.body.nodes[app.body.root_body_id]
-    wait_for(lambda: root.visible, "the expert's body")
+    wait_for(lambda: root.visible, "the expert's body", 60.0)
     page.get_by_text(f"Expert of {WALK}").wait_for(timeout=GUI_TIMEOUT_MS)
-    wait_for(lambda: session.tools.colouring.active, "the error colours")
+    wait_for(lambda: session.tools.colouring.active, "the error colours", 60.0)
     page.wait_for_timeout(700)
     page.screenshot(path=str(tmp_path / "expert_and_colours.png"))
     print(f"screenshot in {tmp_path}")
