@@ -26,6 +26,7 @@ import viser
 
 from npmp_studio.app.camera import FollowCamera
 from npmp_studio.app.clip_browser import ClipBrowser
+from npmp_studio.app.drive_panel import DrivePanel
 from npmp_studio.analysis.optimise import OptimisationCancelled
 from npmp_studio.app.imitation_panel import ImitationPanel
 from npmp_studio.app.latent_view import LatentMapView, category_colours
@@ -37,6 +38,7 @@ from npmp_studio.app.session_tools import SessionTools
 from npmp_studio.app.splice_panel import SplicePanel
 from npmp_studio.app.transport import TransportPanel
 from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory
+from npmp_studio.facade import DEFAULT_HL_POLICIES
 from npmp_studio.humanoid import Humanoid
 
 TITLE = "Reference (kinematic) motion — not simulated"
@@ -136,6 +138,13 @@ class ViewerSession:
                 on_run=self.run_splice, on_error=self._report,
                 colour_of=lambda clip: colours.get(model.categories.get(clip, ""), (127, 127, 127)),
                 board_prefix=node_prefix + "_splice_board",
+            )
+        self.drive: DrivePanel | None = None
+        """The drive mode: a high-level policy steers its own humanoid live (with a model)."""
+        if model is not None and self.latent_view is not None:
+            self.drive = DrivePanel(
+                target, body=body, meshes=meshes, policies=DEFAULT_HL_POLICIES, on_latent=self.latent_view.set_marker,
+                on_start=self._drive_started, on_error=self._report, node_prefix=node_prefix + "_drive",
             )
         self.tools = SessionTools(
             host=self, target=target, lock=self._lock, body=body, meshes=meshes, node_prefix=node_prefix,
@@ -284,7 +293,8 @@ class ViewerSession:
                     self._pose(rollout, frame, ghost_on)
                 self._shown = (rollout, frame, ghost_on)
             self.transport.refresh()
-            root = self.scene.root_position
+            driving = self.drive is not None and self.drive.running
+            root = self.drive.humanoid.root_position if driving else self.scene.root_position
             self.follow.update(root)
             if self.imitation is not None:
                 self.imitation.show_frame(rollout, frame, playing=self.playback.playing)
@@ -295,6 +305,14 @@ class ViewerSession:
         """Stop updating (the tab went away); waits for a tick in progress."""
         with self._lock:
             self._closed = True
+        if self.drive is not None:
+            self.drive.stop()
+
+    def _drive_started(self) -> None:
+        """Driving takes the stage: the clip's playback pauses (its marker gives way)."""
+        with self._lock:
+            self.playback.playing = False
+            self.transport.refresh()
 
     @property
     def frame_index(self) -> int:
