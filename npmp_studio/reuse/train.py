@@ -196,6 +196,9 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
+    # One thread: at these sizes torch's worker threads only wait on each other, and the
+    # physics is single-threaded anyway.
+    torch.set_num_threads(1)
     env, eval_env = make_env(config), make_env(config)
     sac = SAC(
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=max(config.steps, 1_000),
