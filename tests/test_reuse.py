@@ -118,6 +118,20 @@ def test_short_sac_run_writes_a_policy_equal_to_its_actor(tmp_path):
     assert action.shape == (60,) and np.abs(action).max() <= 1.0
     payload = torch.load(tmp_path / "policy.pt", weights_only=True)
     assert payload["format"] == "npmp_studio.reuse.policy.v1"
+    from npmp_studio.reuse.report import curve_markdown
+
+    table = curve_markdown([tmp_path])
+    assert f"| {tmp_path.name} | 160 |" in table and "mean abs speed error" in table
+    # Shipped: paths relative to the repository, the decoder recorded and checked.
+    from npmp_studio.reuse.ship import ship_policy
+
+    shipped = ship_policy(tmp_path, tmp_path / "hl.pt")
+    stored = json.loads(torch.load(shipped, weights_only=True)["config"])
+    assert stored["model"] == "models/npmp.pt" and stored["library"] == "assets/references.h5"
+    _, _, meta = load_policy(shipped)
+    from npmp_studio.reuse.train import decoder_id
+
+    assert meta["decoder"] == decoder_id(DEFAULT_MODEL)
 
 
 def test_load_policy_names_the_bad_file(tmp_path):

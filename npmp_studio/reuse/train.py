@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES
+from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES, REPO_ROOT
 from npmp_studio.model.train import load_model
 from npmp_studio.reuse.env import HumanoidTaskEnv, ReuseEnvConfig, load_decoder, start_states
 
@@ -58,7 +58,14 @@ class ReuseTrainConfig:
     """Episodes start on these clips' first frames; default: the model's training clips."""
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Paths inside the repository are stored relative to it, so a shipped policy finds
+        its model and library on another checkout."""
+        data = asdict(self)
+        for key in ("model", "library"):
+            path = Path(data[key]).resolve()
+            if path.is_relative_to(REPO_ROOT):
+                data[key] = str(path.relative_to(REPO_ROOT))
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> "ReuseTrainConfig":
@@ -66,6 +73,9 @@ class ReuseTrainConfig:
         data["env"] = ReuseEnvConfig(**data["env"])
         data["hidden"] = tuple(data["hidden"])
         data["start_clips"] = tuple(data["start_clips"])
+        for key in ("model", "library"):
+            if not Path(data[key]).is_absolute():
+                data[key] = str(REPO_ROOT / data[key])
         return cls(**data)
 
 
@@ -87,6 +97,13 @@ def model_training_clips(model_path: str | Path) -> tuple[str, ...]:
         return tuple(json.loads(card.read_text()).get("training_clips", ()))
     _, config, meta = load_model(model_path)
     return tuple(meta.get("training_clips", config.clips))
+
+
+def decoder_id(model_path: str | Path) -> str:
+    """The decoder a policy acts through: the model's data hash and training steps (as the
+    latent tools' ``model_id``)."""
+    _, _, meta = load_model(model_path)
+    return f"{meta.get('data_hash', '')}:{meta.get('steps', '')}"
 
 
 def make_env(config: ReuseTrainConfig) -> HumanoidTaskEnv:
@@ -156,9 +173,13 @@ def load_policy(path: str | Path) -> tuple[HighLevelPolicy, ReuseTrainConfig, di
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path}: not an NPMP Studio high-level policy")
     config = ReuseTrainConfig.from_dict(json.loads(payload["config"]))
+    meta = json.loads(payload["meta"])
+    if "decoder" in meta and Path(config.model).is_file() and decoder_id(config.model) != meta["decoder"]:
+        raise ValueError(f"{path}: trained on the decoder {meta['decoder']}, but {config.model} is "
+                         f"{decoder_id(config.model)} (retrain the policy for this model)")
     policy = HighLevelPolicy(*payload["sizes"], config.hidden)
     policy.load_state_dict(payload["state_dict"])
-    return policy.eval(), config, json.loads(payload["meta"])
+    return policy.eval(), config, meta
 
 
 def evaluate_policy(act, env: HumanoidTaskEnv, episodes: int, seed: int = 10_000) -> dict[str, float]:
@@ -180,6 +201,8 @@ def evaluate_policy(act, env: HumanoidTaskEnv, episodes: int, seed: int = 10_000
         attempted = reached + sum(m["missed"] for m in metrics)
         summary["success_rate"] = reached / attempted if attempted else 0.0
         summary["reached_per_episode"] = reached / episodes
+        # Attempted: reached or timed out; a fall before half a target's time limit does not count.
+        summary["targets_attempted"] = attempted
     else:
         errors = [m["mean_abs_speed_error_mps"] for m in metrics if not math.isnan(m["mean_abs_speed_error_mps"])]
         summary["mean_abs_speed_error_mps"] = float(np.mean(errors)) if errors else float("nan")
@@ -200,6 +223,7 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
     # physics is single-threaded anyway.
     torch.set_num_threads(1)
     env, eval_env = make_env(config), make_env(config)
+    decoder = decoder_id(config.model)
     sac = SAC(
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=max(config.steps, 1_000),
         learning_starts=min(config.learning_starts, config.steps), batch_size=config.batch_size, gamma=config.gamma,
@@ -220,7 +244,7 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
         _atomic_write(out_dir / "curve.json", lambda temp: Path(temp).write_text(json.dumps(curve, indent=1)))
         # The policy of every evaluation: a run stopped early still leaves its latest actor.
         save_policy(out_dir / "policy.pt", sac, config, env, {"steps": row["steps"], "final": row, "torch": torch.__version__,
-                                                               "train_time_s": row["wall_s"]})
+                                                               "train_time_s": row["wall_s"], "decoder": decoder})
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
@@ -232,6 +256,6 @@ def train_reuse(config: ReuseTrainConfig, out_dir: str | Path, *, progress: bool
     if not curve or curve[-1]["steps"] != sac.num_timesteps:
         record()
     meta = {"steps": int(sac.num_timesteps), "train_time_s": round(time.perf_counter() - started, 1),
-            "final": curve[-1], "torch": torch.__version__}
+            "final": curve[-1], "torch": torch.__version__, "decoder": decoder}
     save_policy(out_dir / "policy.pt", sac, config, env, meta)
     return meta
