@@ -113,8 +113,9 @@ def test_picking_a_clip_in_the_browser_plays_it_and_pause_stops_it(app, browser)
     assert session.reference.name == "stand_still" and not session.playback.playing
 
     pick_in_dropdown(page, "Clip", "walk_forward")
-    wait_for(lambda: session.reference.name == "walk_forward", "walk_forward to load")
-    assert session.playback.playing
+    # Both: the pick sets the reference, then updates the clip card, then loads and plays it
+    # (a slow card update under load leaves a moment with the new reference not yet playing).
+    wait_for(lambda: session.reference.name == "walk_forward" and session.playback.playing, "walk_forward to play")
     page.get_by_text("Duration: 1.80 s").wait_for(timeout=GUI_TIMEOUT_MS)  # its card
     start_x = float(root.position[0])
     before = scene_pixels(page)
