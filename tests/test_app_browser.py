@@ -23,6 +23,8 @@ CHROMIUM_ARGS = [
     "--disable-component-update", "--disable-sync", "--no-first-run",
 ]
 GUI_TIMEOUT_MS = 30_000
+JOB_TIMEOUT_MS = 120_000
+"""For what waits on a worker's job (an optimisation, a splice run): minutes under load here."""
 VIEWPORT = {"width": 900, "height": 600}
 """Small: Chromium renders WebGL in software here, and every open tab costs CPU."""
 SCENE_REGION = {"x": 0, "y": 150, "width": 540, "height": 450}
@@ -192,8 +194,8 @@ def test_with_the_model_a_picked_clip_plays_simulated_and_optimising_reports_bef
     assert np.abs(scene_pixels(page) - before).mean() > 0.5, "the 3D view did not change while playing"
 
     page.get_by_role("button", name=OPTIMISE_LABEL).click()
-    page.get_by_text(f"Optimised {WALK}").wait_for(timeout=GUI_TIMEOUT_MS)  # the before/after table
-    wait_for(lambda: session.rollout.source == OPTIMISED, "the optimised rollout to play")
+    page.get_by_text(f"Optimised {WALK}").wait_for(timeout=JOB_TIMEOUT_MS)  # the before/after table
+    wait_for(lambda: session.rollout.source == OPTIMISED, "the optimised rollout to play", timeout_s=JOB_TIMEOUT_MS / 1000)
     outcome = app.model.optimised(WALK)
     page.get_by_role("cell", name=f"{outcome.rollout.survived_steps} / {outcome.rollout.total_steps}").first.wait_for(
         timeout=GUI_TIMEOUT_MS

@@ -25,7 +25,7 @@ from npmp_studio.app.viewer import MODEL_TITLE
 from npmp_studio.facade import REPO_ROOT
 
 from test_app_browser import (  # noqa: F401  (fixtures)
-    CHROMIUM, GUI_TIMEOUT_MS, browser, client_id_of, gui_input, model_app, open_tab, wait_for,
+    CHROMIUM, GUI_TIMEOUT_MS, JOB_TIMEOUT_MS, browser, client_id_of, gui_input, model_app, open_tab, wait_for,
 )
 from test_app_model import JOG, SMALL_CLIPS, SPIN, WALK
 
@@ -149,7 +149,7 @@ def test_a_splice_built_by_drag_and_drop_runs_in_physics(tab):
     window.press("Enter")
     wait_for(lambda: int(panel.window.value) == 3, "the transition window")
     page.get_by_role("button", name=RUN_LABEL).click()
-    page.get_by_text("survived").wait_for(timeout=GUI_TIMEOUT_MS)
+    page.get_by_text("survived").wait_for(timeout=JOB_TIMEOUT_MS)
     rollout = session.rollout
     assert rollout.source == SPLICE and rollout.name == " + ".join(board.specs)
     # 20 + 3 + 15 steps: the two segments and the transition between them.
