@@ -21,11 +21,13 @@ import threading
 import time
 from typing import Callable, TypeVar
 
+import numpy as np
 import trimesh
 import viser
 
 from npmp_studio.app.camera import FollowCamera
 from npmp_studio.app.clip_browser import ClipBrowser
+from npmp_studio.app.contact_plot import ContactTimeline
 from npmp_studio.app.drive_panel import DrivePanel
 from npmp_studio.analysis.optimise import OptimisationCancelled
 from npmp_studio.app.imitation_panel import ImitationPanel
@@ -78,6 +80,7 @@ class ViewerSession:
         references: Callable[[str], ReferenceTrajectory],
         node_prefix: str = HUMANOID_NODE,
         model: ModelService | None = None,
+        contacts: Callable[[str], "np.ndarray | None"] | None = None,
     ) -> None:
         self._target = target
         self._body = body
@@ -108,6 +111,9 @@ class ViewerSession:
         gui.add_markdown(f"### {MODEL_TITLE if model is not None else TITLE}")
         self.browser = ClipBrowser(gui, clips, categories, on_pick=self.pick)
         self.transport = TransportPanel(gui, self.playback)
+        self._contacts = contacts
+        self.contact_timeline = ContactTimeline(gui)
+        """The picked clip's stance/flight labels (the references library's)."""
         with gui.add_folder("View"):
             self.follow = FollowCamera(gui, getattr(target, "camera", None))
         self.scene = HumanoidScene(
@@ -168,6 +174,8 @@ class ViewerSession:
                 self._seek_on_arrival = None  # the user picked another clip since the map click
             self.reference = reference
             self.browser.show(reference)
+            labels = self._contacts(name) if self._contacts is not None and imported is None else None
+            self.contact_timeline.show(labels, reference.dt_s)
             self._generation += 1
             generation = self._generation
             if self._model is None:

@@ -84,6 +84,9 @@ class StudioApp:
         self.categories: list[str] = list(studio.categories())
         # The façade's library caches loaded clips behind a lock: one load shared by all tabs.
         self.references = studio.reference
+        library = studio.library
+        # The references stage's labels where the library has them (assets/references.h5).
+        self.contacts = lambda name: library.extras(name).get("contacts")
         self.library_path = Path(studio.library_path)
         self.model: ModelService | None = None
         """The NPMP shared by all tabs; None in the library-only viewer."""
@@ -173,6 +176,7 @@ class StudioApp:
             references=self.references,
             node_prefix=node_prefix,
             model=self.model,
+            contacts=self.contacts,
         )
 
     def tick(self, wall_dt_s: float) -> None:
