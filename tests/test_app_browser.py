@@ -70,7 +70,9 @@ def client_id_of(app, session) -> int:
     return client_id
 
 
-def wait_for(condition, what: str, timeout_s: float = 10.0):
+def wait_for(condition, what: str, timeout_s: float = 30.0):
+    """Poll ``condition`` until it is truthy; 30 s: a GUI event's round trip takes seconds of
+    software WebGL when the 2 cores are busy."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = condition()
