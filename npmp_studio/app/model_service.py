@@ -303,12 +303,15 @@ class ModelService:
                 if self._stop.is_set():
                     return
                 self.latents(clip)
-                self._set_map(encoded=index + 1)
+                if index + 1 < len(self.clips):
+                    self._set_map(encoded=index + 1)
             if not self.latent_map().ready:
                 self._use_projection()
             with self._lock:
                 centre, scale = _unit_box(self._map.tracks)
-            self._set_map(centre=centre, scale=scale)
+            # The count reaches the total only with the projection and the final box in place,
+            # so "all encoded" means "the map is complete" to whoever polls it.
+            self._set_map(centre=centre, scale=scale, encoded=len(self.clips))
         except Exception:  # the map is an extra: the rest of the app goes on without it
             _log.exception("encoding the library for the latent map failed")
 
