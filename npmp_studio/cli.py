@@ -103,9 +103,12 @@ def experts(
     workers: int = 1,
     work_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
     ray: str | None = None,
+    candidates: bool = True,
 ) -> int:
     """Tracking experts (iLQR MPC, TVLQR feedback, noise evaluation) for clips of the
     references library; resumable; writes assets/experts.json and assets/experts/<clip>.npz.
+    A clip whose expert falls in a noisy rollout also tries other MPC settings and keeps the
+    run that falls least on separate selection seeds.
 
     Args:
         library: References library (from ``npmp-studio references``).
@@ -115,9 +118,11 @@ def experts(
         work_dir: Per-clip results; a killed run resumes from here.
         ray: Run the clips on the Ray cluster at this address (``auto``, ``ray://HOST:10001``,
             or ``local``); the work folder must be on a file system the cluster shares.
+        candidates: Try other MPC settings for falling clips (``--no-candidates``: the main
+            settings only).
     """
     from npmp_studio.clips.library import ClipLibrary
-    from npmp_studio.experts.stage import build_experts
+    from npmp_studio.experts.stage import ExpertConfig, build_experts
 
     if workers < 1:
         print("npmp-studio experts: --workers must be at least 1", file=sys.stderr)
@@ -130,8 +135,9 @@ def experts(
         return 2
     assets = DEFAULT_REFERENCES.parent
     try:
+        config = ExpertConfig() if candidates else ExpertConfig(candidates=())
         records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names,
-                                workers=workers, ray_address=ray)
+                                config=config, workers=workers, ray_address=ray)
     except RuntimeError as error:
         print(f"npmp-studio experts: {error}", file=sys.stderr)
         return 2

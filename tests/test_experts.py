@@ -80,7 +80,7 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     from npmp_studio.experts.stage import ExpertConfig, build_experts
     from npmp_studio.facade import DEFAULT_REFERENCES
 
-    config = ExpertConfig(mpc=ILQRConfig(horizon=2, iterations_per_step=1), rollouts=2, max_steps=4)
+    config = ExpertConfig(mpc=ILQRConfig(horizon=2, iterations_per_step=1), rollouts=2, max_steps=4, candidates=())
     work = tmp_path / "work"
     records = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                             names=["deepmimic_jog"], config=config, progress=False)
@@ -95,3 +95,38 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
+
+
+def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(tmp_path):
+    require_data()
+    import json
+
+    from npmp_studio.experts.stage import SELECTION_SEED, ExpertConfig, build_experts, load_expert
+    from npmp_studio.facade import DEFAULT_REFERENCES
+
+    tiny = ILQRConfig(horizon=2, iterations_per_step=1)
+    other = ILQRConfig(horizon=2, iterations_per_step=1, body_positions=0.0, root_horizontal=3.0)
+    config = ExpertConfig(mpc=tiny, rollouts=3, max_steps=6, candidates=(other,), candidates_only_if_falling=False)
+    work, nominal = tmp_path / "work", tmp_path / "nominal"
+    [record] = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", nominal, work_dir=work,
+                             names=["deepmimic_jog"], config=config, progress=False)
+    candidate_key = config.for_candidate(other).mpc_key()
+    assert (work / "candidates" / candidate_key / "deepmimic_jog.npz").is_file()
+    selection = json.loads((work / "selection" / "deepmimic_jog.json").read_text())
+    assert selection["seed"] == SELECTION_SEED and set(selection["runs"]) == {"main", candidate_key}
+    score = {run: sum(level["fall_rate"] for level in value["selection"].values()) for run, value in selection["runs"].items()}
+    assert score[selection["chosen"]] == min(score.values())
+    kept_dir = work if selection["chosen"] == "main" else work / "candidates" / candidate_key
+    assert record["selection"]["kept"] == selection["chosen"]
+    assert record["mpc_settings"]["root_horizontal"] == (tiny if selection["chosen"] == "main" else other).root_horizontal
+    # What the later stages read is the kept run: the expert, the shipped nominal, the record.
+    with np.load(kept_dir / "deepmimic_jog.npz") as kept, np.load(nominal / "deepmimic_jog.npz") as shipped:
+        np.testing.assert_allclose(load_expert(work, "deepmimic_jog").policy.controls, kept["controls"])
+        np.testing.assert_allclose(shipped["controls"], kept["controls"].astype(np.float16))
+    assert {k: record[k] for k in ("noise", "open_loop")} == {
+        k: json.loads(str(np.load(kept_dir / "feedback" / "deepmimic_jog.npz")["record"]))[k] for k in ("noise", "open_loop")}
+    # Resumed: nothing is chosen again.
+    chosen_at = (work / "selection" / "deepmimic_jog.json").stat().st_mtime_ns
+    build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", nominal, work_dir=work,
+                  names=["deepmimic_jog"], config=config, progress=False)
+    assert (work / "selection" / "deepmimic_jog.json").stat().st_mtime_ns == chosen_at

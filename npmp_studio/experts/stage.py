@@ -8,6 +8,12 @@ Two cached stages per clip, each written atomically so a killed run resumes wher
   level of the feedback policy and of the open-loop controls, keyed by the feedback settings (a
   change refits the gains without rerunning the MPC).
 
+- ``<work_dir>/candidates/<mpc key>/``: the same two stages under other MPC settings
+  (``ExpertConfig.candidates``), run for a clip whose expert fell in a noisy rollout;
+- ``<work_dir>/selection/<clip>.json``: which settings the clip keeps. Every working run is
+  evaluated on selection seeds (not the reported ones, so the reported numbers of the kept run
+  are not the maximum of noisy estimates) and the run that falls least is kept.
+
 ``assets/experts.json`` gets one record per clip done (``{clip, category, normalized_length,
 mean_reward, noise: {"0.05": {fall_rate, mean_reward}, "0.1": ...}, open_loop: {...}, working}``);
 each nominal (states float32, controls float16) goes to ``assets/experts/<clip>.npz`` for the later
@@ -20,7 +26,7 @@ import hashlib
 import json
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +44,15 @@ FEEDBACK_VERSION = 2
 replaced); cached feedback of another version is refitted."""
 
 
+SELECTION_SEED = 1000
+"""First seed of the selection rollouts (the reported ones use seeds 0..rollouts-1)."""
+
+DEFAULT_CANDIDATES = (ILQRConfig(body_positions=0.0), ILQRConfig(body_positions=30.0))
+"""No single weight of the body-position term suits every clip: round 2's MPC (no term) kept
+cmu_007_01 upright in every noisy rollout where round 3's (weight 10) fell in 35%, while the
+term fixed five other clips (docs/RESULTS.md). So each falling clip tries these as well."""
+
+
 @dataclass(frozen=True)
 class ExpertConfig:
     mpc: ILQRConfig = field(default_factory=ILQRConfig)
@@ -45,6 +60,16 @@ class ExpertConfig:
     rollouts: int = 20
     max_steps: int | None = None
     """Stop the MPC after this many steps (small runs for tests); None: the whole clip."""
+    candidates: tuple[ILQRConfig, ...] = DEFAULT_CANDIDATES
+    """Other MPC settings tried for a clip (see ``candidates_only_if_falling``); the clip keeps
+    the run whose expert falls least on the selection seeds. Empty: the main settings only."""
+    candidates_only_if_falling: bool = True
+    """Try the candidates only for clips whose main expert fell in a reported noisy rollout
+    (False: for every clip)."""
+
+    def for_candidate(self, mpc: ILQRConfig) -> ExpertConfig:
+        """This configuration with ``mpc`` as its main MPC settings and no candidates."""
+        return replace(self, mpc=mpc, candidates=())
 
     def mpc_key(self) -> str:
         text = json.dumps({"mpc": asdict(self.mpc), "max_steps": self.max_steps}, sort_keys=True)
@@ -130,6 +155,70 @@ def _cache_current(path: Path, key: str) -> bool:
         return False  # a file cut short by a kill: redo it
 
 
+def _run_stages(library_path, names, run_dir: Path, config: ExpertConfig, workers, progress, ray_address, label=""):
+    """MPC then feedback for ``names`` in ``run_dir``; returns the clips whose MPC is current
+    there (this run's and earlier ones of the same settings)."""
+    feedback_dir = run_dir / "feedback"
+    feedback_dir.mkdir(parents=True, exist_ok=True)
+    mpc_key = config.mpc_key()
+    mpc_jobs = [(str(library_path), n, str(run_dir / f"{n}.npz"), config) for n in names
+                if not _cache_current(run_dir / f"{n}.npz", mpc_key)]
+    run_jobs(_mpc_job, mpc_jobs, workers=workers, desc=f"experts: MPC{label}", progress=progress, ray_address=ray_address)
+    key = config.feedback_key()
+    done = sorted(p.stem for p in run_dir.glob("*.npz") if _cache_current(p, mpc_key))
+    feedback_jobs = [(str(library_path), n, str(run_dir / f"{n}.npz"), str(feedback_dir / f"{n}.npz"), config)
+                     for n in done if not _cache_current(feedback_dir / f"{n}.npz", key)]
+    run_jobs(_feedback_job, feedback_jobs, workers=workers, desc=f"experts: feedback and noise{label}", progress=progress,
+             ray_address=ray_address)
+    return done
+
+
+def _record(run_dir: Path, name: str) -> dict:
+    with np.load(run_dir / "feedback" / f"{name}.npz") as fitted:
+        return json.loads(str(fitted["record"]))
+
+
+def _needs_candidates(record: dict) -> bool:
+    return not record["working"] or any(level["fall_rate"] > 0 for level in record["noise"].values())
+
+
+MAIN_RUN = "main"
+"""The id of the work folder's own run (a candidate's id is its MPC key)."""
+
+
+def _run_dir(work_dir: Path, run_id: str) -> Path:
+    return work_dir if run_id == MAIN_RUN else work_dir / "candidates" / run_id
+
+
+def _selection_job(job) -> str:
+    """Evaluate every working run of one clip on the selection seeds; keep the one that falls least."""
+    library_path, name, runs, work_dir, key = job
+    reference = ClipLibrary(library_path).load(name)
+    scores = {}
+    for run_id, mpc_settings, rollouts in runs:
+        policy = load_expert_run(_run_dir(Path(work_dir), run_id), name).policy
+        falls = {}
+        for noise in NOISE_LEVELS:
+            result = evaluate(reference, policy, policy.controls, policy.states[0], noise, rollouts, seed=SELECTION_SEED)
+            falls[str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
+        scores[run_id] = {"mpc": mpc_settings, "selection": falls}
+    # Fewest falls over both noise levels, then the higher reward; ties keep the earlier run
+    # (the main settings come first).
+    chosen = min(scores, key=lambda r: (sum(v["fall_rate"] for v in scores[r]["selection"].values()),
+                                        -scores[r]["selection"][str(NOISE_LEVELS[0])]["mean_reward"]))
+    _atomic_json(Path(work_dir) / "selection" / f"{name}.json",
+                 {"key": key, "chosen": chosen, "runs": scores, "seed": SELECTION_SEED})
+    return name
+
+
+def _atomic_json(path: Path, value) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(handle, "w") as f:
+        json.dump(value, f, indent=1)
+    os.replace(temp, path)
+
+
 def build_experts(
     library_path: str | Path,
     summary_path: str | Path,
@@ -146,31 +235,80 @@ def build_experts(
     every clip done so far and their nominals. ``ray_address``: run the clips as tasks on a Ray
     cluster instead of local worker processes."""
     work_dir = Path(work_dir)
-    feedback_dir = work_dir / "feedback"
-    feedback_dir.mkdir(parents=True, exist_ok=True)
-    mpc_key = config.mpc_key()
-    mpc_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), config) for n in names
-                if not _cache_current(work_dir / f"{n}.npz", mpc_key)]
-    run_jobs(_mpc_job, mpc_jobs, workers=workers, desc="experts: MPC", progress=progress, ray_address=ray_address)
-    key = config.feedback_key()
-    # Clips of this run and earlier ones, as long as their MPC is of the current settings.
-    done = sorted(p.stem for p in work_dir.glob("*.npz") if _cache_current(p, mpc_key))
-    feedback_jobs = [(str(library_path), n, str(work_dir / f"{n}.npz"), str(feedback_dir / f"{n}.npz"), config)
-                     for n in done if not _cache_current(feedback_dir / f"{n}.npz", key)]
-    run_jobs(_feedback_job, feedback_jobs, workers=workers, desc="experts: feedback and noise", progress=progress,
+    main = config.for_candidate(config.mpc)
+    done = _run_stages(library_path, names, work_dir, main, workers, progress, ray_address)
+    requested = set(names)
+    # Clips of this run that fall (or all of them) try the other MPC settings.
+    trying = [n for n in done if n in requested and config.candidates
+              and (not config.candidates_only_if_falling or _needs_candidates(_record(work_dir, n)))]
+    candidate_runs = []
+    for mpc in config.candidates:
+        candidate = config.for_candidate(mpc)
+        run_dir = _run_dir(work_dir, candidate.mpc_key())
+        candidate_runs.append((run_dir, candidate))
+        if trying:
+            _run_stages(library_path, trying, run_dir, candidate, workers, progress, ray_address,
+                        label=f" (candidate {candidate.mpc_key()})")
+    selection_jobs = []
+    for name in trying:
+        # Only runs that reached the clip's end compete (a truncated nominal falls in no rollout).
+        runs, fitted = [], []
+        if _record(work_dir, name)["working"]:
+            runs.append((MAIN_RUN, asdict(main.mpc), config.rollouts))
+            fitted.append(main.feedback_key())
+        for run_dir, candidate in candidate_runs:
+            if _cache_current(run_dir / "feedback" / f"{name}.npz", candidate.feedback_key()) \
+                    and _record(run_dir, name)["working"]:
+                runs.append((candidate.mpc_key(), asdict(candidate.mpc), config.rollouts))
+                fitted.append(candidate.feedback_key())
+        if not runs:
+            continue  # no working run: the main record is reported, marked not working
+        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [config.rollouts, SELECTION_SEED]).encode()).hexdigest()[:12]
+        if _selection_key(work_dir / "selection" / f"{name}.json") != key:
+            selection_jobs.append((str(library_path), name, runs, str(work_dir), key))
+    for name in requested.intersection(done).difference(trying):
+        # A clip that no longer falls (its settings changed) keeps its main run.
+        (work_dir / "selection" / f"{name}.json").unlink(missing_ok=True)
+    run_jobs(_selection_job, selection_jobs, workers=workers, desc="experts: choosing among settings", progress=progress,
              ray_address=ray_address)
     records = []
     for name in done:
-        with np.load(feedback_dir / f"{name}.npz") as fitted:
-            records.append(json.loads(str(fitted["record"])))
-        with np.load(work_dir / f"{name}.npz") as mpc:
+        run_dir, selection = _chosen_run(work_dir, name)
+        record = _record(run_dir, name)
+        if selection is not None:
+            # Which MPC settings the clip kept, and what each competing run did on the
+            # selection seeds (the record's own numbers are the kept run's reported seeds).
+            record["mpc_settings"] = selection["runs"][selection["chosen"]]["mpc"]
+            record["selection"] = {"kept": selection["chosen"], "seed": selection["seed"],
+                                   "runs": {r: v["selection"] for r, v in selection["runs"].items()}}
+        records.append(record)
+        with np.load(run_dir / f"{name}.npz") as mpc:
             atomic_savez(Path(nominal_dir) / f"{name}.npz", states=mpc["states"].astype(np.float32),
                          controls=mpc["controls"].astype(np.float16))
-    handle, temp = tempfile.mkstemp(dir=Path(summary_path).parent, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(records, f, indent=1)
-    os.replace(temp, summary_path)
+    _atomic_json(Path(summary_path), records)
     return records
+
+
+def _selection_key(path: Path) -> str | None:
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text()).get("key")
+    except (OSError, ValueError):
+        return None  # cut short by a kill: choose again
+
+
+def _chosen_run(work_dir: Path, name: str) -> tuple[Path, dict | None]:
+    """The folder of the run ``name`` keeps (the work folder itself unless a selection chose a
+    candidate's) and that selection."""
+    path = work_dir / "selection" / f"{name}.json"
+    if not path.is_file():
+        return work_dir, None
+    try:
+        selection = json.loads(path.read_text())
+    except ValueError as error:
+        raise RuntimeError(f"{path}: not a selection record ({error}); delete it to choose again") from error
+    return _run_dir(work_dir, selection["chosen"]), selection
 
 
 @dataclass(frozen=True)
@@ -187,9 +325,16 @@ class Expert:
 
 
 def load_expert(work_dir: str | Path, name: str) -> Expert:
-    """The fitted expert of ``name`` from an experts work folder (see :func:`build_experts`)."""
-    work_dir = Path(work_dir)
-    mpc_path, feedback_path = work_dir / f"{name}.npz", work_dir / "feedback" / f"{name}.npz"
+    """The fitted expert of ``name`` from an experts work folder (see :func:`build_experts`):
+    the run of the MPC settings the clip keeps."""
+    run_dir, _ = _chosen_run(Path(work_dir), name)
+    return load_expert_run(run_dir, name)
+
+
+def load_expert_run(run_dir: str | Path, name: str) -> Expert:
+    """The expert of ``name`` from one run folder (the work folder or a candidate's)."""
+    run_dir = Path(run_dir)
+    mpc_path, feedback_path = run_dir / f"{name}.npz", run_dir / "feedback" / f"{name}.npz"
     for path in (mpc_path, feedback_path):
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no expert for clip {name!r} (run `npmp-studio experts --clip {name}` first)")
