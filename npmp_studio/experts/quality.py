@@ -9,11 +9,24 @@ from pathlib import Path
 LOCOMOTION = ("walk", "run")
 
 
+def settings_kept(record: dict) -> str:
+    """Which MPC run the clip kept: "main" (the stage's settings, no other settings tried) or
+    the body-position weight of the kept run, with every tried run's selection-seed falls."""
+    selection = record.get("selection")
+    if selection is None:
+        return "main"
+    tried = ", ".join(
+        f"{run['mpc']['body_positions']:g}: {run['selection']['0.05']['fall_rate']:.0%} / {run['selection']['0.1']['fall_rate']:.0%}"
+        for run in selection["runs"].values()
+    )
+    return f"body positions {record['mpc_settings']['body_positions']:g} (selection-seed falls at 0.05 / 0.1, per weight: {tried})"
+
+
 def quality_markdown(records: list[dict]) -> str:
     lines = [
         "| clip | category | normalised length (MPC, no noise) | mean comic reward | fall rate / reward, noise 0.05: expert vs open loop "
-        "| noise 0.1: expert vs open loop | MPC wall s |",
-        "|---|---|---|---|---|---|---|",
+        "| noise 0.1: expert vs open loop | MPC wall s | MPC settings kept |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(records, key=lambda r: r["clip"]):
         n, o = r["noise"], r["open_loop"]
@@ -21,7 +34,7 @@ def quality_markdown(records: list[dict]) -> str:
             f"| {r['clip']} | {r['category']} | {r['normalized_length']:.2f} | {r['mean_reward']:.3f} "
             f"| {n['0.05']['fall_rate']:.0%} / {n['0.05']['mean_reward']:.2f} vs {o['0.05']['fall_rate']:.0%} / {o['0.05']['mean_reward']:.2f} "
             f"| {n['0.1']['fall_rate']:.0%} / {n['0.1']['mean_reward']:.2f} vs {o['0.1']['fall_rate']:.0%} / {o['0.1']['mean_reward']:.2f} "
-            f"| {r['mpc_wall_s']:.0f} |"
+            f"| {r['mpc_wall_s']:.0f} | {settings_kept(r)} |"
         )
     loco = [r for r in records if r["category"] in LOCOMOTION]
     whole = sum(r["normalized_length"] >= 1.0 for r in loco)

@@ -280,7 +280,7 @@ def build_experts(
             # selection seeds (the record's own numbers are the kept run's reported seeds).
             record["mpc_settings"] = selection["runs"][selection["chosen"]]["mpc"]
             record["selection"] = {"kept": selection["chosen"], "seed": selection["seed"],
-                                   "runs": {r: v["selection"] for r, v in selection["runs"].items()}}
+                                   "runs": selection["runs"]}
         records.append(record)
         with np.load(run_dir / f"{name}.npz") as mpc:
             atomic_savez(Path(nominal_dir) / f"{name}.npz", states=mpc["states"].astype(np.float32),
