@@ -155,9 +155,11 @@ def rollouts(
     perturbations: int = 8,
     seed: int = 0,
     workers: int = 1,
+    mirror: bool = True,
 ) -> int:
-    """Expert datasets: noisy rollouts for behavioural cloning and LFPC data (nominal, Jacobians,
-    perturbed copies), one HDF5 file per expert and kind under OUT; resumable.
+    """Expert datasets: noisy rollouts for behavioural cloning (and their left/right mirror) and
+    LFPC data (nominal, Jacobians, perturbed copies), one HDF5 file per expert and kind under
+    OUT; resumable.
 
     Args:
         library: References library the experts were made on.
@@ -169,6 +171,8 @@ def rollouts(
         perturbations: Perturbed copies of each nominal for LFPC.
         seed: Base seed.
         workers: Worker processes.
+        mirror: Also write bc_mirrored/<clip>.h5, the rollouts mirrored left/right in physics
+            (``--no-mirror``: not).
     """
     from npmp_studio.datasets.bc import RolloutConfig
     from npmp_studio.datasets.lfpc import LFPCConfig
@@ -179,7 +183,8 @@ def rollouts(
     if problems:
         print(f"npmp-studio rollouts: {'; '.join(problems)}", file=sys.stderr)
         return 2
-    config = DatasetConfig(RolloutConfig(rollouts=rollouts, noise_std=noise, seed=seed), LFPCConfig(perturbations=perturbations, seed=seed))
+    config = DatasetConfig(RolloutConfig(rollouts=rollouts, noise_std=noise, seed=seed), LFPCConfig(perturbations=perturbations, seed=seed),
+                           mirror=mirror)
     try:
         done, broken = build_datasets(library, experts_dir, out, names=list(clip) or None, config=config, workers=workers)
     except FileNotFoundError as error:

@@ -106,9 +106,67 @@ def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
     with h5py.File(out / "bc" / "cmu_007_08.h5") as f:
         assert f.attrs["format"] == "npmp_studio.bc.v1" and f.attrs["expert_key"] == "k1"
         assert f["proprio"].shape[1] == 224 and f["episode_length"].shape == (2,)
+    # The mirrored copy: the same episodes, each state the mirror image of the logged one.
+    from npmp_studio.datasets.mirror import mirror_states
+    from npmp_studio.humanoid import load_humanoid
+
+    with h5py.File(out / "bc" / "cmu_007_08.h5") as f, h5py.File(out / "bc_mirrored" / "cmu_007_08.h5") as m:
+        assert m.attrs["mirrored"] and m.attrs["clip"] == "cmu_007_08" and m.attrs["format"] == "npmp_studio.bc.v1"
+        np.testing.assert_array_equal(m["episode_length"][:], f["episode_length"][:])
+        np.testing.assert_allclose(m["state"][:], mirror_states(load_humanoid(), f["state"][:].astype(float)), atol=1e-5)
+        assert m["proprio"].shape == f["proprio"].shape and not np.allclose(m["proprio"][:], f["proprio"][:])
     stamp = os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns
+    mirrored_stamp = os.stat(out / "bc_mirrored" / "cmu_007_08.h5").st_mtime_ns
     _job(job)
     assert os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns == stamp
+    assert os.stat(out / "bc_mirrored" / "cmu_007_08.h5").st_mtime_ns == mirrored_stamp
+
+
+def test_mirrored_controls_from_the_mirrored_state_replay_the_mirror_image_in_physics(walk_expert):
+    """The mirror maps (state, velocities, activations, controls) agree with MuJoCo: the expert's
+    nominal controls mirrored, from the mirrored start, walk the mirror image of the walk."""
+    import mujoco
+
+    from npmp_studio.clips.mirror import mirror_controls, mirror_qpos
+    from npmp_studio.datasets.mirror import mirror_states
+    from npmp_studio.humanoid import load_humanoid
+
+    body = load_humanoid()
+    nq, nv = body.nq, body.nv
+    original, mirrored = mujoco.MjData(body.model), mujoco.MjData(body.model)
+    start = walk_expert.policy.states[0]
+    for data, state in ((original, start), (mirrored, mirror_states(body, start[None])[0])):
+        data.qpos[:], data.qvel[:], data.act[:] = state[:nq], state[nq : nq + nv], state[nq + nv :]
+    controls = walk_expert.policy.controls[:10]
+    for control, mirrored_control in zip(controls, mirror_controls(body, controls)):
+        original.ctrl[:], mirrored.ctrl[:] = control, mirrored_control
+        mujoco.mj_step(body.model, original, 6)
+        mujoco.mj_step(body.model, mirrored, 6)
+    image = mirror_qpos(body, original.qpos[None])[0]
+    assert np.abs(image[:3] - mirrored.qpos[:3]).max() < 0.01  # 0.3 s of walking: the root within 1 cm
+    assert np.median(np.abs(image[7:] - mirrored.qpos[7:])) < 0.005  # joints (the few at an asymmetric limit aside)
+    # The mirror image is not the walk itself (the check above is not trivial).
+    assert np.abs(image[7:] - original.qpos[7:]).max() > 0.1
+
+
+def test_mirrored_velocities_are_the_rate_of_the_mirrored_poses():
+    import mujoco
+
+    from npmp_studio.clips.mirror import mirror_qpos, mirror_qvel
+    from npmp_studio.humanoid import load_humanoid
+
+    body = load_humanoid()
+    clip = _reference("cmu_007_08")
+    poses = clip.qpos[20:22]
+    image = mirror_qpos(body, poses)
+    rate, image_rate = np.zeros(body.nv), np.zeros(body.nv)
+    mujoco.mj_differentiatePos(body.model, rate, clip.dt_s, poses[0], poses[1])
+    mujoco.mj_differentiatePos(body.model, image_rate, clip.dt_s, image[0], image[1])
+    mirrored = mirror_qvel(body, rate[None])[0]
+    low, high = body.joint_range_rad[:, 0], body.joint_range_rad[:, 1]
+    free = ((image[:, 7:] > low + 1e-9) & (image[:, 7:] < high - 1e-9)).all(axis=0)  # joints not clipped at a limit
+    np.testing.assert_allclose(mirrored[:6], image_rate[:6], atol=1e-3)
+    np.testing.assert_allclose(mirrored[6:][free], image_rate[6:][free], atol=1e-6)
 
 
 

@@ -72,3 +72,38 @@ def mirror_qpos(body: Humanoid, qpos: np.ndarray) -> np.ndarray:
     low, high = body.joint_range_rad[:, 0], body.joint_range_rad[:, 1]
     out[:, body.joint_qpos_adr] = np.clip(out[:, body.joint_qpos_adr], low, high)
     return out
+
+
+def mirror_qvel(body: Humanoid, qvel: np.ndarray) -> np.ndarray:
+    """(T, nv) -> (T, nv): the velocities of the :func:`mirror_qpos` motion.
+
+    The root's linear velocity is in the world frame (reflected like a position); its angular
+    velocity is in the root's own frame, where the body reflection ``B`` acts on a pseudo-vector:
+    ``w' = -B w`` (from ``R' = W R B``: ``R'^T dR'/dt = B [w]x B = -[B w]x``, ``det B = -1``).
+    Joint velocities map like the joint angles (partner and sign)."""
+    partner, sign, body_reflection = _mirror_maps(body)
+    out = qvel.copy()
+    out[:, :3] = qvel[:, :3] @ WORLD_REFLECTION
+    out[:, 3:6] = -qvel[:, 3:6] @ body_reflection
+    joint_dofs = body.joint_qpos_adr - 1  # hinge dofs follow the free joint's 6 (qpos has 7)
+    out[:, joint_dofs] = sign[None, :] * qvel[:, joint_dofs][:, partner]
+    return out
+
+
+def mirror_controls(body: Humanoid, controls: np.ndarray) -> np.ndarray:
+    """(T, nu) -> (T, nu): controls (or actuator activations) of the mirrored motion.
+
+    An actuator is a position servo whose target angle is affine in its control; the mirrored
+    control of a joint's actuator is the one whose target is the partner joint's target with
+    the mirror's sign. The joint ranges are not exactly symmetric, so a result can fall outside
+    [-1, 1]; it is clipped (what the actuator could be asked for)."""
+    partner, sign, _ = _mirror_maps(body)
+    model = body.model
+    gain, bias0, kp = model.actuator_gainprm[:, 0], model.actuator_biasprm[:, 0], -model.actuator_biasprm[:, 1]
+    target = (gain[None, :] * controls + bias0[None, :]) / kp[None, :]
+    actuator_of_joint = np.empty(body.num_joints, dtype=int)
+    actuator_of_joint[body.actuator_joint_index] = np.arange(model.nu)
+    joint = body.actuator_joint_index  # the joint each actuator drives
+    partner_actuator = actuator_of_joint[partner[joint]]
+    mirrored_target = sign[joint][None, :] * target[:, partner_actuator]
+    return np.clip((kp[None, :] * mirrored_target - bias0[None, :]) / gain[None, :], -1.0, 1.0)

@@ -1,6 +1,8 @@
 """Datasets over every working expert: BC rollouts and LFPC data, one HDF5 file per clip each.
 
-``<out>/bc/<clip>.h5`` and ``<out>/lfpc/<clip>.h5`` are written to a temporary file and renamed,
+``<out>/bc/<clip>.h5``, ``<out>/bc_mirrored/<clip>.h5`` (the same rollouts mirrored left/right,
+:mod:`npmp_studio.datasets.mirror`; on by default, as the paper mirrors its data) and
+``<out>/lfpc/<clip>.h5`` are written to a temporary file and renamed,
 and carry in their attributes the expert they came from (clip, feedback key, record) and the
 configuration and seeds, so a killed run resumes by skipping the files that are current, and a
 refitted expert or a new configuration regenerates them. Large and regenerable: not committed.
@@ -8,6 +10,7 @@ refitted expert or a new configuration regenerates them. Large and regenerable: 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -20,7 +23,8 @@ import numpy as np
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.datasets.bc import RolloutConfig, roll_out
 from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
-from npmp_studio.experts.stage import load_expert
+from npmp_studio.datasets.mirror import mirror_bc
+from npmp_studio.experts.stage import expert_run_dir, load_expert
 from npmp_studio.parallel import run_jobs
 
 FORMAT_BC = "npmp_studio.bc.v1"
@@ -31,10 +35,13 @@ FORMAT_LFPC = "npmp_studio.lfpc.v1"
 class DatasetConfig:
     rollouts: RolloutConfig = field(default_factory=RolloutConfig)
     lfpc: LFPCConfig = field(default_factory=LFPCConfig)
+    mirror: bool = True
+    """Also write the left/right mirrored copy of each clip's BC rollouts."""
 
 
 def _expert_key(experts_dir: Path, name: str) -> str:
-    with np.load(experts_dir / "feedback" / f"{name}.npz") as fitted:
+    """The kept run's feedback key: a refit, or a clip keeping other MPC settings, regenerates its data."""
+    with np.load(expert_run_dir(experts_dir, name) / "feedback" / f"{name}.npz") as fitted:
         return str(fitted["key"])
 
 
@@ -53,6 +60,19 @@ def _write_h5(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> None:
     except BaseException:
         Path(temp).unlink(missing_ok=True)
         raise
+
+
+def _read_h5(path: Path) -> dict[str, np.ndarray]:
+    with h5py.File(path, "r") as f:
+        return {key: f[key][:] for key in f.keys()}
+
+
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _current(path: Path, expert_key: str, config_json: str) -> bool:
@@ -76,11 +96,21 @@ def _job(job) -> str:
               "expert_key": key, "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s}
     bc_json, lfpc_json = json.dumps(asdict(config.rollouts), sort_keys=True), json.dumps(asdict(config.lfpc), sort_keys=True)
     bc_path, lfpc_path = out_dir / "bc" / f"{name}.h5", out_dir / "lfpc" / f"{name}.h5"
+    arrays = None
     if not _current(bc_path, key, bc_json):
         rollouts = roll_out(reference, expert, config.rollouts)
         arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
         arrays["reference"] = arrays["reference"].astype(np.float16)  # 1085 numbers a step: half the disk
         _write_h5(bc_path, {**common, "format": FORMAT_BC, "config": bc_json}, arrays)
+    mirrored_path = out_dir / "bc_mirrored" / f"{name}.h5"
+    # Keyed by the rollouts it mirrors: new rollouts make a new mirror.
+    mirrored_json = json.dumps({"rollouts": bc_json, "mirror_of": _file_digest(bc_path)}, sort_keys=True)
+    if config.mirror and not _current(mirrored_path, key, mirrored_json):
+        if arrays is None:
+            arrays = _read_h5(bc_path)
+        mirrored = mirror_bc(reference, arrays, expert.policy.controls)
+        mirrored["reference"] = mirrored["reference"].astype(np.float16)
+        _write_h5(mirrored_path, {**common, "format": FORMAT_BC, "config": mirrored_json, "mirrored": True}, mirrored)
     if not _current(lfpc_path, key, lfpc_json):
         data = lfpc_data(reference, expert, config.lfpc)
         arrays = {k: getattr(data, k) for k in data.__dataclass_fields__}
@@ -99,7 +129,7 @@ def working_experts(experts_dir: str | Path, names: list[str] | None = None) -> 
         available = [n for n in available if n in set(names)]
     working, broken = [], []
     for name in available:
-        with np.load(experts_dir / "feedback" / f"{name}.npz") as fitted:
+        with np.load(expert_run_dir(experts_dir, name) / "feedback" / f"{name}.npz") as fitted:
             (working if json.loads(str(fitted["record"])).get("working", True) else broken).append(name)
     return working, broken
 

@@ -324,6 +324,12 @@ class Expert:
         return len(self.policy.controls)
 
 
+def expert_run_dir(work_dir: str | Path, name: str) -> Path:
+    """The folder of the run ``name``'s expert comes from: the work folder, or the candidate's
+    whose MPC settings the clip kept (its ``<clip>.npz`` and ``feedback/<clip>.npz``)."""
+    return _chosen_run(Path(work_dir), name)[0]
+
+
 def load_expert(work_dir: str | Path, name: str) -> Expert:
     """The fitted expert of ``name`` from an experts work folder (see :func:`build_experts`):
     the run of the MPC settings the clip keeps."""

@@ -25,8 +25,10 @@ VARIANTS: dict[str, dict] = {
     "latent_20": {"latent_size": 20},
     "alpha_0": {"alpha": 0.0},
     "lfpc": {"objective": "lfpc"},
+    "no_mirror": {"mirror": False},
 }
-"""The base is the CPU preset with the paper's beta 0.1, latent 60, alpha 0.95, BC."""
+"""The base is the CPU preset with the paper's beta 0.1, latent 60, alpha 0.95, BC, and the
+mirrored rollouts."""
 
 
 def variant_config(name: str, base: TrainConfig, steps: int) -> TrainConfig:

@@ -38,6 +38,9 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     clips: tuple[str, ...] = ()
     """Train on these clips only (default: every clip of the dataset's training split)."""
+    mirror: bool = True
+    """Also train on the left/right mirrored rollouts (``bc_mirrored/`` of the dataset, written by
+    ``npmp-studio rollouts``), as the paper does. BC only: the LFPC copies are not mirrored."""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

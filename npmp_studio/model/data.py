@@ -35,11 +35,18 @@ def dataset_clips(dataset_dir: str | Path, split: str | None = "train") -> list[
     return names
 
 
-def data_hash(dataset_dir: str | Path, clips: list[str], objective: str) -> str:
+def data_kinds(objective: str, mirror: bool) -> tuple[str, ...]:
+    """The dataset folders a run reads."""
+    if objective == "lfpc":
+        return ("bc", "lfpc")
+    return ("bc", "bc_mirrored") if mirror else ("bc",)
+
+
+def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror: bool = False) -> str:
     """SHA-1 over the bytes of every file the run reads (which clips, rollouts and experts)."""
     digest = hashlib.sha1(objective.encode())
     for clip in clips:
-        for kind in ("bc", "lfpc") if objective == "lfpc" else ("bc",):
+        for kind in data_kinds(objective, mirror):
             path = Path(dataset_dir) / kind / f"{clip}.h5"
             digest.update(f"{kind}/{clip}".encode())
             with open(path, "rb") as f:
@@ -62,12 +69,15 @@ class BCData:
         return self.proprio[index], self.reference[index], self.target[index]
 
 
-def load_bc(dataset_dir: str | Path, clips: list[str], length: int) -> BCData:
+def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False) -> BCData:
+    """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies)."""
     proprio, reference, target, starts, offset = [], [], [], [], 0
-    for clip in clips:
-        path = Path(dataset_dir) / "bc" / f"{clip}.h5"
+    paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror) for clip in clips]
+    for path in paths:
+        clip = path.stem
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first)")
+            hint = " or set \"mirror\": false in the training config" if path.parent.name == "bc_mirrored" else ""
+            raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first{hint})")
         with _open(path, FORMAT_BC) as f:
             proprio.append(f["proprio"][:])
             reference.append(f["reference"][:].astype(np.float32))

@@ -81,8 +81,8 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     if not clips:
         raise ValueError(f"{dataset_dir}: no training clips with rollouts")
     length = config.sequence_length
-    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length)
-    digest = data_hash(dataset_dir, clips, config.objective)
+    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror)
+    digest = data_hash(dataset_dir, clips, config.objective, config.mirror)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if config.objective == "lfpc":
