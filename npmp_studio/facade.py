@@ -47,7 +47,8 @@ class LibraryBuildConfig:
     """Cut clips longer than 6 s into 2-6 s snippets (the paper)."""
     mirror: bool = False
     """Also store a mirrored copy of every snippet. Off for the shipped library to keep it small:
-    the model's training can mirror on the fly."""
+    the datasets stage mirrors the experts' rollouts for training (``bc_mirrored/``), so a
+    mirrored clip needs no expert of its own."""
 
 
 class Studio:
