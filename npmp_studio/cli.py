@@ -447,8 +447,7 @@ def single_skill(
 
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.experts.stage import load_expert
-    from npmp_studio.figures import grouped_bars_svg
-    from npmp_studio.validation.single_skill import SingleSkillConfig, single_skill_study
+    from npmp_studio.validation.single_skill import SingleSkillConfig, single_skill_study, studies_figure
 
     try:
         if not clip:
@@ -471,12 +470,8 @@ def single_skill(
     if json_out is not None:
         _write_json(json_out, {"clips": studies})
     if figure is not None:
-        groups = [f"{s['clip']} @{n}" for s in studies for n in config.noise_levels]
-        policies = [row["policy"] for row in studies[0]["rows"]]
-        series = {p: [next(r for r in s["rows"] if r["policy"] == p)[str(n)]["relative_return"] for s in studies for n in config.noise_levels]
-                  for p in policies}
         figure.parent.mkdir(parents=True, exist_ok=True)
-        figure.write_text(grouped_bars_svg(groups, series, "Single-skill transfer: return relative to the expert", y_max=1.2))
+        figure.write_text(studies_figure(studies))
     return 0
 
 

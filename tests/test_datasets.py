@@ -183,3 +183,23 @@ def test_single_skill_lfpc_student_beats_open_loop_under_noise(walk_expert):
     assert rows["open loop"]["fall_rate"] == 1.0
     assert rows["LFPC (1 nominal)"]["fall_rate"] < rows["open loop"]["fall_rate"]
     assert rows["LFPC (1 nominal)"]["return"] > rows["open loop"]["return"]
+
+
+def test_single_skill_figure_combines_separate_runs(tmp_path):
+    import json
+
+    from npmp_studio.validation.single_skill import main
+
+    def study(clip, lfpc):
+        level = lambda r: {"fall_rate": 0.0, "return": 1.0, "relative_return": r}  # noqa: E731
+        return {"clip": clip, "steps": 10, "rows": [
+            {"policy": "open loop", "data_seconds": 0.0, "0.0": level(1.0), "0.05": level(0.5)},
+            {"policy": "LFPC (1 nominal)", "data_seconds": 1.0, "0.0": level(lfpc), "0.05": level(lfpc)}]}
+
+    (tmp_path / "a.json").write_text(json.dumps({"clips": [study("walk", 0.9)]}))
+    (tmp_path / "b.json").write_text(json.dumps({"clips": [study("run", 0.7)]}))
+    assert main([str(tmp_path / "fig.svg"), str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    svg = (tmp_path / "fig.svg").read_text()
+    assert svg.startswith("<svg") and "walk @0.05" in svg and "run @0.0" in svg and "LFPC (1 nominal)" in svg
+    (tmp_path / "bad.json").write_text("{}")
+    assert main([str(tmp_path / "fig2.svg"), str(tmp_path / "bad.json")]) == 2 and not (tmp_path / "fig2.svg").exists()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -145,3 +146,43 @@ def _student_policy(student: TimeIndexedStudent):
         return student(torch.from_numpy(np.concatenate([proprio, reference]))[None], phase)[0].numpy()
 
     return act
+
+
+def studies_figure(studies: list[dict]) -> str:
+    """The grouped bar chart (SVG) of the relative return: a group per clip and noise level, a bar
+    per policy (the paper's Fig. 3)."""
+    from npmp_studio.figures import grouped_bars_svg
+
+    levels = [key for key in studies[0]["rows"][0] if key not in ("policy", "data_seconds")]
+    groups = [f"{study['clip']} @{level}" for study in studies for level in levels]
+    policies = [row["policy"] for row in studies[0]["rows"]]
+    series = {
+        policy: [next(r for r in study["rows"] if r["policy"] == policy)[level]["relative_return"] for study in studies for level in levels]
+        for policy in policies
+    }
+    return grouped_bars_svg(groups, series, "Single-skill transfer: return relative to the expert", y_max=1.2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m npmp_studio.validation.single_skill FIGURE.svg STUDY.json ...``: one figure of
+    the clips of several ``npmp-studio single-skill --json`` outputs (runs made separately)."""
+    import json
+    import sys
+
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) < 2:
+        print("usage: python -m npmp_studio.validation.single_skill FIGURE.svg STUDY.json [STUDY.json ...]", file=sys.stderr)
+        return 2
+    studies = []
+    for path in argv[1:]:
+        try:
+            studies += json.loads(Path(path).read_text())["clips"]
+        except (OSError, ValueError, KeyError) as error:
+            print(f"{path}: not a single-skill --json output ({error})", file=sys.stderr)
+            return 2
+    Path(argv[0]).write_text(studies_figure(studies))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
