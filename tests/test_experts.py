@@ -114,8 +114,12 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     assert (work / "candidates" / candidate_key / "deepmimic_jog.npz").is_file()
     selection = json.loads((work / "selection" / "deepmimic_jog.json").read_text())
     assert selection["seed"] == SELECTION_SEED and set(selection["runs"]) == {"main", candidate_key}
-    score = {run: sum(level["fall_rate"] for level in value["selection"].values()) for run, value in selection["runs"].items()}
-    assert score[selection["chosen"]] == min(score.values())
+    falls = {run: round(sum(3 * level["fall_rate"] for level in value["selection"].values())) for run, value in selection["runs"].items()}
+    margin = config.selection_margin_falls
+    if selection["chosen"] == "main":  # no candidate fell clearly less
+        assert all(f > falls["main"] - margin for f in falls.values())
+    else:
+        assert falls[selection["chosen"]] == min(falls.values()) <= falls["main"] - margin
     kept_dir = work if selection["chosen"] == "main" else work / "candidates" / candidate_key
     assert record["selection"]["kept"] == selection["chosen"]
     from npmp_studio.experts.quality import quality_markdown

@@ -15,7 +15,8 @@ Two cached stages per clip, each written atomically so a killed run resumes wher
   are not the maximum of noisy estimates) and the run that falls least is kept.
 
 ``assets/experts.json`` gets one record per clip done (``{clip, category, normalized_length,
-mean_reward, noise: {"0.05": {fall_rate, mean_reward}, "0.1": ...}, open_loop: {...}, working}``);
+mean_reward, noise: {"0.05": {fall_rate, mean_reward}, "0.1": ...}, open_loop: {...}, working}``,
+the kept run's; a clip that tried other settings also has ``mpc_settings`` and ``selection``);
 each nominal (states float32, controls float16) goes to ``assets/experts/<clip>.npz`` for the later
 stages. The gains (4 MB a clip) stay in the work folder, read by :func:`load_expert`.
 """
@@ -66,6 +67,12 @@ class ExpertConfig:
     candidates_only_if_falling: bool = True
     """Try the candidates only for clips whose main expert fell in a reported noisy rollout
     (False: for every clip)."""
+    selection_margin_falls: int = 3
+    """A candidate replaces the main run only if it fell in at least this many fewer of the
+    selection rollouts (both noise levels together). One fall in 40 is sampling noise (the
+    binomial spread at a 15% fall rate is ~2 falls); the first selection without a margin kept
+    deepmimic_stealthy_walk's round-2 run for one fall fewer, at a much lower tracking reward
+    (0.58 against 0.82)."""
 
     def for_candidate(self, mpc: ILQRConfig) -> ExpertConfig:
         """This configuration with ``mpc`` as its main MPC settings and no candidates."""
@@ -191,8 +198,9 @@ def _run_dir(work_dir: Path, run_id: str) -> Path:
 
 
 def _selection_job(job) -> str:
-    """Evaluate every working run of one clip on the selection seeds; keep the one that falls least."""
-    library_path, name, runs, work_dir, key = job
+    """Evaluate every working run of one clip on the selection seeds; keep the one that falls
+    least (the main run unless a candidate falls clearly less)."""
+    library_path, name, runs, work_dir, key, margin = job
     reference = ClipLibrary(library_path).load(name)
     scores = {}
     for run_id, mpc_settings, rollouts in runs:
@@ -202,12 +210,14 @@ def _selection_job(job) -> str:
             result = evaluate(reference, policy, policy.controls, policy.states[0], noise, rollouts, seed=SELECTION_SEED)
             falls[str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
         scores[run_id] = {"mpc": mpc_settings, "selection": falls}
-    # Fewest falls over both noise levels, then the higher reward; ties keep the earlier run
-    # (the main settings come first).
-    chosen = min(scores, key=lambda r: (sum(v["fall_rate"] for v in scores[r]["selection"].values()),
-                                        -scores[r]["selection"][str(NOISE_LEVELS[0])]["mean_reward"]))
+    falls = {r: round(sum(v["fall_rate"] * rollouts for v in scores[r]["selection"].values())) for r in scores}
+    # The fewest falls over both noise levels, then the higher reward at the lower noise; the
+    # main settings unless a candidate falls clearly less (``margin`` fewer falls).
+    best = min(scores, key=lambda r: (falls[r], -scores[r]["selection"][str(NOISE_LEVELS[0])]["mean_reward"]))
+    keep_main = MAIN_RUN in scores and falls[best] > falls[MAIN_RUN] - margin
+    chosen = MAIN_RUN if keep_main else best
     _atomic_json(Path(work_dir) / "selection" / f"{name}.json",
-                 {"key": key, "chosen": chosen, "runs": scores, "seed": SELECTION_SEED})
+                 {"key": key, "chosen": chosen, "runs": scores, "seed": SELECTION_SEED, "margin_falls": margin})
     return name
 
 
@@ -263,9 +273,10 @@ def build_experts(
                 fitted.append(candidate.feedback_key())
         if not runs:
             continue  # no working run: the main record is reported, marked not working
-        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [config.rollouts, SELECTION_SEED]).encode()).hexdigest()[:12]
+        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [config.rollouts, SELECTION_SEED, config.selection_margin_falls])
+                           .encode()).hexdigest()[:12]
         if _selection_key(work_dir / "selection" / f"{name}.json") != key:
-            selection_jobs.append((str(library_path), name, runs, str(work_dir), key))
+            selection_jobs.append((str(library_path), name, runs, str(work_dir), key, config.selection_margin_falls))
     for name in requested.intersection(done).difference(trying):
         # A clip that no longer falls (its settings changed) keeps its main run.
         (work_dir / "selection" / f"{name}.json").unlink(missing_ok=True)
