@@ -139,13 +139,16 @@ def test_picking_a_clip_in_the_browser_plays_it_and_pause_stops_it(app, browser)
     wait_for(lambda: not session.playback.playing, "the pause to arrive")
     page.get_by_role("button", name="Play").wait_for(timeout=GUI_TIMEOUT_MS)
     paused_x = float(root.position[0])
-    page.wait_for_timeout(300)
-    paused_before = scene_pixels(page)
-    page.wait_for_timeout(500)
+
+    # The browser eases the camera to the last follow target, longer on a loaded machine: the
+    # view must come to rest (two frames 0.5 s apart the same) and the pelvis stay put.
+    def at_rest() -> bool:
+        first = scene_pixels(page)
+        page.wait_for_timeout(500)
+        return np.abs(scene_pixels(page) - first).mean() < 0.01
+
+    wait_for(at_rest, "the 3D view to come to rest while paused")
     assert float(root.position[0]) == paused_x
-    paused_change = np.abs(scene_pixels(page) - paused_before).mean()
-    print(f"mean grey change: playing {np.abs(after - before).mean():.3f}, paused {paused_change:.3f}")
-    assert paused_change < 0.01, "the 3D view kept changing while paused"
 
     gui_input(page, "Search").fill("arm")  # matches wave_right's description
     wait_for(lambda: session.reference.name == "wave_right", "the search to pick wave_right")
@@ -184,8 +187,10 @@ def test_with_the_model_a_picked_clip_plays_simulated_and_optimising_reports_bef
     assert page.get_by_text(TITLE).count() == 0  # no "not simulated" claim
 
     pick_in_dropdown(page, "Clip", WALK)
-    wait_for(lambda: session.rollout is not None and session.rollout.name == WALK, "the walk's simulation")
-    assert session.rollout.source == ONE_SHOT and session.playback.playing
+    # The rollout arrives, then playback starts (two steps on the session's thread).
+    wait_for(lambda: session.rollout is not None and session.rollout.name == WALK and session.playback.playing,
+             "the walk's simulation to play")
+    assert session.rollout.source == ONE_SHOT
     page.get_by_text("Normalized length").wait_for(timeout=GUI_TIMEOUT_MS)
     page.get_by_text("Tracking reward at step").wait_for(timeout=GUI_TIMEOUT_MS)
     root = session.scene.nodes[app.body.root_body_id]
@@ -193,7 +198,14 @@ def test_with_the_model_a_picked_clip_plays_simulated_and_optimising_reports_bef
     before = scene_pixels(page)
     page.wait_for_timeout(700)
     assert not np.allclose(root.position, start)
-    assert np.abs(scene_pixels(page) - before).mean() > 0.5, "the 3D view did not change while playing"
+
+    # The humanoid is a small part of the view (and the follow camera keeps it in place): the
+    # check is that a visible share of the pixels changes, within the GUI timeout (a loaded
+    # machine renders slowly; a view that never updates fails).
+    def view_changed() -> bool:
+        return (np.abs(scene_pixels(page) - before) > 10).mean() > 0.002  # grey levels 0-255
+
+    wait_for(view_changed, "the 3D view to change while playing")
 
     page.get_by_role("button", name=OPTIMISE_LABEL).click()
     page.get_by_text(f"Optimised {WALK}").wait_for(timeout=JOB_TIMEOUT_MS)  # the before/after table
