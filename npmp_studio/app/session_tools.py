@@ -226,10 +226,15 @@ class SessionTools:
             return
         with self._lock:
             self.imported[ready.name] = ImportedClip(ready, rollout)
-            self._importing = None
         survived = f"{run.survived_steps} of {run.clip_steps} steps"
         panel.show_done(ready, f"Imported **{ready.name}** from {clip.info.source}: the NPMP survived {survived}.")
-        self._host.browser.add(ready.info, select=True)  # picks it: the tab plays the upload
+        try:
+            self._host.browser.add(ready.info, select=True)  # picks it: the tab plays the upload
+        finally:
+            # Only now is the import over: the pick above has queued the upload's playback, so
+            # whoever waits for the import and then for the tab's jobs sees the upload play.
+            with self._lock:
+                self._importing = None
 
     def _import_failed(self, message: str) -> None:
         with self._lock:
