@@ -74,6 +74,7 @@ def references(
     work_dir: Path = DEFAULT_REFERENCES_WORK,
     clip: tuple[str, ...] = (),
     workers: int = 1,
+    time_scale: tuple[float, ...] = (1.0,),
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
     dynamics-aware optimisation, and the feed-forward nominal for the experts.
@@ -85,13 +86,23 @@ def references(
         work_dir: Per-clip results; a killed run resumes from here.
         clip: Only these clips (default: all).
         workers: Worker processes.
+        time_scale: Slow-downs to try, in order, on a clip that misses the force or torque
+            target at its own speed, e.g. ``1 1.2 1.4`` (1: off). A slowed clip is longer, so
+            experts made on the unslowed reference no longer match it: use another --out.
     """
     from npmp_studio.facade import build_references
+    from npmp_studio.references.stage import ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
         return 2
-    reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None, workers=workers)
+    try:
+        config = ReferenceConfig(time_scales=time_scale)
+    except ValueError as error:
+        print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)
+        return 2
+    reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None,
+                               workers=workers, config=config)
     print(f"wrote {out}: {len(reports)} clips; report in {report}")
     return 0
 

@@ -134,12 +134,16 @@ def build_references(
     names: list[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    config=None,
 ) -> dict[str, dict]:
     """The references stage (contacts, repair, dynamics-aware optimisation, feed-forward) over
-    a library; resumable through ``work_dir``; returns ``{clip: report}``."""
+    a library; resumable through ``work_dir``; returns ``{clip: report}``. ``config``: a
+    :class:`npmp_studio.references.stage.ReferenceConfig` (default: the shipped settings)."""
+    from npmp_studio.references.stage import ReferenceConfig
     from npmp_studio.references.stage import build_references as run_stage
 
-    reports = run_stage(library, out, work_dir=work_dir, names=names, workers=workers, progress=progress)
+    reports = run_stage(library, out, work_dir=work_dir, names=names, workers=workers, progress=progress,
+                        config=config or ReferenceConfig())
     if report is not None:
         write_json_atomic(report, {"clips": reports})
     return reports

@@ -161,3 +161,66 @@ def test_a_long_unsupported_phase_is_not_taken_for_a_flight():
     labels[45:50] = False  # a real hop
     assert flight_phases(labels) == [(45, 50)]
     assert unsupported_phases(labels) == [(10, 10 + MAX_FLIGHT_FRAMES + 5)]
+
+
+# --- time scaling: the same motion, slower -------------------------------------------------------
+
+
+def test_a_time_scaled_clip_is_the_same_motion_on_a_finer_time_grid(shipped):
+    from npmp_studio.references.timescale import scaled_frame_count, time_scaled
+
+    clip = shipped.reference("deepmimic_punch")
+    assert time_scaled(clip, 1.0) is clip
+    slow = time_scaled(clip, 2.0)
+    assert slow.num_frames == scaled_frame_count(clip.num_frames, 2.0) == 2 * clip.num_frames - 1
+    assert slow.dt_s == clip.dt_s and slow.name == clip.name
+    np.testing.assert_allclose(slow.qpos[::2], clip.qpos, atol=1e-6)  # every source frame is kept (float32 in the file)
+    np.testing.assert_allclose(slow.mocap_keypoints_m[::2], clip.mocap_keypoints_m, atol=1e-12)
+    # Between them: joints halfway, the root's orientation a unit quaternion on the arc.
+    np.testing.assert_allclose(slow.qpos[1::2, 7:], 0.5 * (clip.qpos[:-1, 7:] + clip.qpos[1:, 7:]), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(slow.qpos[:, 3:7], axis=1), 1.0, atol=1e-12)
+    # Half the speed: the root's mean speed halves.
+    speed = lambda c: np.linalg.norm(np.diff(c.qpos[:, :2], axis=0), axis=1).sum() / c.duration_s  # noqa: E731
+    assert abs(speed(slow) / speed(clip) - 0.5) < 0.05
+    with pytest.raises(ValueError, match="deepmimic_punch: time scale"):
+        time_scaled(clip, 0.0)
+
+
+def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_path):
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.references.quality import quality_markdown
+    from npmp_studio.references.stage import ReferenceConfig, build_references, target_miss
+    from npmp_studio.references.timescale import scaled_frame_count
+
+    with pytest.raises(ValueError, match="time_scales"):
+        ReferenceConfig(time_scales=(0.5,))
+    assert ReferenceConfig(time_scales=(1,)).digest() == ReferenceConfig().digest()  # old caches stay valid
+    config = ReferenceConfig(time_scales=(1.0, 1.2))
+    assert config.digest() != ReferenceConfig().digest()
+    name = "deepmimic_punch"  # misses the torque target at its own speed
+    work = tmp_path / "work"
+    own = build_references(shipped.library_path, tmp_path / "own.h5", work_dir=work, names=[name], progress=False)[name]
+    own_cache = work / f"{name}.npz"
+    stamp = own_cache.stat().st_mtime_ns
+    reports = build_references(shipped.library_path, tmp_path / "slow.h5", work_dir=work,
+                               names=[name], config=config, progress=False)
+    report = reports[name]
+    # The own-speed result was reused as the first try, and is still there for the plain stage.
+    assert own_cache.stat().st_mtime_ns == stamp and (work / f"{name}.{config.digest()}.npz").is_file()
+    assert report["time_scale_tries"][0]["max_torque_ratio"] == own["after"]["max_torque_ratio"]
+    assert build_references(shipped.library_path, tmp_path / "own2.h5", work_dir=work, names=[name], progress=False)[name] == own
+    tries = report["time_scale_tries"]
+    assert [t["time_scale"] for t in tries] == [1.0, 1.2]  # own speed missed, so 1.2 was tried
+    misses = [max(t["residual_force_mean_n"] / 50.0, t["max_torque_ratio"] / 1.2) for t in tries]
+    assert misses[0] > 1.0
+    assert report["time_scale"] == tries[int(np.argmin(misses))]["time_scale"]
+    assert target_miss(report) == pytest.approx(min(misses), abs=1e-3)
+    # "before" is the clip at its own speed, whatever speed was kept.
+    own = shipped.reference(name)
+    library = ClipLibrary(tmp_path / "slow.h5")
+    kept = library.load(name)
+    assert kept.num_frames == scaled_frame_count(own.num_frames, report["time_scale"])
+    assert kept.mocap_keypoints_m.shape[0] == kept.num_frames
+    assert library.extras(name)["ctrl"].shape == (kept.num_frames, 56)
+    assert kept.info.report.notes["references"]["time_scale"] == report["time_scale"]
+    assert "tried 1: " in quality_markdown(reports)

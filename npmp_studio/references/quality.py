@@ -37,8 +37,8 @@ def quality_markdown(reports: dict[str, dict]) -> str:
     lines = [
         "| clip | flight frames | residual force mean / p90 (N) before -> after | residual torque mean / p90 (N m) before -> after "
         "| frames over a torque limit before -> after | max torque / limit after | flight |a - g| before -> after (m/s^2) "
-        "| stance slide / float share before -> after | keypoint error vs mocap (cm) before -> after | LM iterations |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| stance slide / float share before -> after | keypoint error vs mocap (cm) before -> after | LM iterations | time scale |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     dynamic_ok = both_ok = all_ok = 0
     failures = []
@@ -57,9 +57,10 @@ def quality_markdown(reports: dict[str, dict]) -> str:
             f"| {b['frames_over_torque_limit']:.0%} -> {a['frames_over_torque_limit']:.0%} | {a['max_torque_ratio']:.2f} "
             f"| {b['flight_com_acceleration_error_m_s2']:.1f} -> {a['flight_com_acceleration_error_m_s2']:.1f} "
             f"| {b['stance_slide_share']:.0%} / {b['stance_float_share']:.0%} -> {a['stance_slide_share']:.0%} / {a['stance_float_share']:.0%} "
-            f"| {_error_text(r)} | {r['optimiser_iterations']} |"
+            f"| {_error_text(r)} | {r['optimiser_iterations']} | {_scale_text(r)} |"
         )
     total = len(reports)
+    slowed = sorted(name for name, r in reports.items() if r.get("time_scale", 1.0) != 1.0)
 
     def stat(key, when):
         return float(np.median([r[when][key] for r in reports.values()]))
@@ -76,7 +77,19 @@ def quality_markdown(reports: dict[str, dict]) -> str:
         f"{float(np.median([r['keypoint_displacement_cm_mean'] for r in reports.values()])):.2f} cm.",
         f"- Not meeting force and torque: {', '.join(failures) if failures else 'none'}",
     ]
+    if any("time_scale_tries" in r for r in reports.values()):
+        summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
+
+
+def _scale_text(report: dict) -> str:
+    """The kept scale, and each tried scale's mean residual force and max torque ratio."""
+    tries = report.get("time_scale_tries")
+    kept = f"{report.get('time_scale', 1.0):g}"
+    if not tries or len(tries) == 1:
+        return kept
+    tried = ", ".join(f"{t['time_scale']:g}: {t['residual_force_mean_n']:.0f} N / {t['max_torque_ratio']:.2f}" for t in tries)
+    return f"{kept} (tried {tried})"
 
 
 def _error_text(report: dict) -> str:

@@ -39,6 +39,7 @@ from npmp_studio.references.contacts import (
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
 from npmp_studio.references.optimise import OptimiseConfig, optimise
+from npmp_studio.references.quality import FORCE_TARGET_N, TORQUE_RATIO_TARGET
 from npmp_studio.references.repair import (
     RepairConfig,
     flight_acceleration_error,
@@ -46,6 +47,7 @@ from npmp_studio.references.repair import (
     make_ballistic,
     repair,
 )
+from npmp_studio.references.timescale import time_scaled
 
 
 MAX_OPTIMISER_DRIFT_CM = 5.0
@@ -58,9 +60,23 @@ class ReferenceConfig:
     contacts: ContactConfig = ContactConfig()
     repair: RepairConfig = RepairConfig()
     optimise: OptimiseConfig = OptimiseConfig()
+    time_scales: tuple[float, ...] = (1.0,)
+    """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
+    which it meets the force and torque targets, else the one that misses them least. More
+    than ``(1.0,)`` changes the clip's duration (``npmp-studio references --time-scale``)."""
+
+    def __post_init__(self) -> None:
+        scales = tuple(float(s) for s in self.time_scales)
+        if not scales or any(not np.isfinite(s) or s < 1.0 for s in scales):
+            raise ValueError(f"time_scales must be numbers >= 1 (1 is the clip's own speed), got {self.time_scales}")
+        object.__setattr__(self, "time_scales", scales)
 
     def digest(self) -> str:
-        return hashlib.sha1(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+        settings = dataclasses.asdict(self)
+        if settings["time_scales"] == (1.0,):
+            # What the stage did before time scaling existed: cached results stay valid.
+            del settings["time_scales"]
+        return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
 @dataclass
@@ -83,9 +99,48 @@ def _measure(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) 
     }
 
 
-def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceConfig()) -> ClipResult:
-    """Everything the stage does to one clip."""
+def target_miss(report: dict) -> float:
+    """How far a result misses the force and torque targets (<= 1: meets both)."""
+    after = report["after"]
+    return max(after["residual_force_mean_n"] / FORCE_TARGET_N, after["max_torque_ratio"] / TORQUE_RATIO_TARGET)
+
+
+def own_speed_config(config: ReferenceConfig) -> ReferenceConfig:
+    """``config`` without time scaling: what the stage computes for a clip at its own speed."""
+    return dataclasses.replace(config, time_scales=(1.0,))
+
+
+def process_clip(
+    clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceConfig(), *, own_speed: ClipResult | None = None
+) -> ClipResult:
+    """Everything the stage does to one clip: at its own speed, then, while it misses the force
+    or torque target, at each slower ``config.time_scales`` in turn. ``own_speed``: the result
+    already computed at scale 1 under ``own_speed_config(config)`` (reused, not recomputed)."""
     body = load_humanoid()
+    before = _measure(body, clip.qpos, label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts), clip.dt_s)
+    best: ClipResult | None = None
+    tries = []
+    for scale in config.time_scales:
+        if scale == 1.0 and own_speed is not None:
+            result = own_speed
+        else:
+            result = _process_at_speed(body, time_scaled(clip, scale), config)
+        miss = target_miss(result.report)
+        tries.append({"time_scale": scale, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                      "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
+        if best is None or miss < target_miss(best.report):
+            best = dataclasses.replace(result, report={**result.report, "time_scale": scale})
+        if miss <= 1.0:
+            break
+    assert best is not None
+    best.report = {**best.report, "before": before}  # at the clip's own speed, whatever speed was kept
+    if len(config.time_scales) > 1:
+        best.report["time_scale_tries"] = tries
+    return best
+
+
+def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: ReferenceConfig) -> ClipResult:
+    """Label, repair, optimise, measure and feed-forward one clip as it is timed."""
     labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
     mocap = clip.mocap_keypoints_m
     repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
@@ -113,7 +168,6 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
     else:
         error_before = error_after = None
     report = {
-        "before": _measure(body, clip.qpos, labels, clip.dt_s),
         "after_repair": repaired_measure,
         "optimiser_cost": [round(costs[0], 1), round(costs[-1], 1)],
         "optimiser_iterations": len(costs) - 1,
@@ -124,7 +178,6 @@ def process_clip(clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceC
         "keypoint_error_vs_mocap_cm_after": None if error_after is None else round(error_after, 3),
         "flight_frames": int(sum(b - a for a, b in flight_phases(labels))),
         "unsupported_frames": int(sum(b - a for a, b in unsupported_phases(labels))),
-        "time_scale": 1.0,
     }
     return ClipResult(qpos=repaired, contacts=labels, ctrl=nominal.ctrl, act0=nominal.act0, report=report)
 
@@ -148,12 +201,22 @@ def _load(path: Path, digest: str) -> ClipResult | None:
                           report=json.loads(str(data["report"])))
 
 
+def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
+    """``<clip>.npz`` for the clip at its own speed; a time-scaled result beside it, named by
+    its settings, so that it reuses the own-speed result and replaces nothing."""
+    if config.time_scales == (1.0,):
+        return work_dir / f"{name}.npz"
+    return work_dir / f"{name}.{config.digest()}.npz"
+
+
 def _work(job: tuple[str, str, str, ReferenceConfig]) -> str:
     """One clip in a worker process (cached result written atomically)."""
-    library_path, name, cache, config = job
+    library_path, name, work_dir, config = job
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    result = process_clip(ClipLibrary(library_path).load(name), config)
-    _save(Path(cache), result, config.digest())
+    own = own_speed_config(config)
+    own_speed = _load(_cache_path(Path(work_dir), name, own), own.digest()) if config.time_scales[0] == 1.0 else None
+    result = process_clip(ClipLibrary(library_path).load(name), config, own_speed=own_speed)
+    _save(_cache_path(Path(work_dir), name, config), result, config.digest())
     return name
 
 
@@ -173,17 +236,19 @@ def build_references(
     work_dir.mkdir(parents=True, exist_ok=True)
     digest = config.digest()
     names = list(names or library.names())
-    todo = [n for n in names if _load(work_dir / f"{n}.npz", digest) is None]
-    jobs = [(str(library.path), n, str(work_dir / f"{n}.npz"), config) for n in todo]
+    todo = [n for n in names if _load(_cache_path(work_dir, n, config), digest) is None]
+    jobs = [(str(library.path), n, str(work_dir), config) for n in todo]
     run_jobs(_work, jobs, workers=workers, desc="references", progress=progress)
     clips, extras, reports = [], {}, {}
     for name in names:
         clip = library.load(name)
-        result = _load(work_dir / f"{name}.npz", digest)
+        result = _load(_cache_path(work_dir, name, config), digest)
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
-        clips.append(dataclasses.replace(clip, qpos=result.qpos).with_info(report=new_report))
+        # A slowed clip's mocap keypoints slow with it (recomputed: the resampling is deterministic).
+        timed = time_scaled(clip, float(result.report.get("time_scale", 1.0)))
+        clips.append(dataclasses.replace(timed, qpos=result.qpos).with_info(report=new_report))
         extras[name] = {"contacts": result.contacts.astype(np.uint8), "ctrl": result.ctrl.astype(np.float32),
                         "act0": result.act0.astype(np.float32)}
         reports[name] = result.report
