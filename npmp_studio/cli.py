@@ -345,6 +345,7 @@ def optimize_latents(
     latents_out: Path | None = None,
     iterations: int = 60,
     prior_weight: float = 1e-3,
+    relabel_rounds: int | None = None,
 ) -> int:
     """Latent optimisation (paper eq. 10) of one clip: fit the latents to the expert's actions
     along its states (the reference's without an expert), then run both in physics.
@@ -357,14 +358,18 @@ def optimize_latents(
         latents_out: Save the optimised (and the one-shot) latents here (.npz) for replay.
         iterations: Adam iterations.
         prior_weight: Weight of the AR(1) prior's negative log-density.
+        relabel_rounds: Rounds of relabelling the decoder's own states with the expert's
+            feedback law after the fit (0: eq. 10 alone; default: OptimiseConfig's).
     """
 
     from npmp_studio.analysis.optimise import OptimiseConfig
 
     try:
-        if iterations < 1 or prior_weight < 0:
-            raise ValueError("--iterations must be >= 1 and --prior-weight >= 0")
-        result = _session(model, library).optimise(clip, OptimiseConfig(iterations=iterations, prior_weight=prior_weight))
+        rounds = OptimiseConfig.relabel_rounds if relabel_rounds is None else relabel_rounds
+        if iterations < 1 or prior_weight < 0 or rounds < 0:
+            raise ValueError("--iterations must be >= 1, --prior-weight >= 0 and --relabel-rounds >= 0")
+        config = OptimiseConfig(iterations=iterations, prior_weight=prior_weight, relabel_rounds=rounds)
+        result = _session(model, library).optimise(clip, config)
     except (ValueError, FileNotFoundError, OSError) as error:
         print(f"npmp-studio optimize-latents: {error}", file=sys.stderr)
         return 2

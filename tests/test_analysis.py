@@ -31,6 +31,43 @@ def test_optimisation_lowers_the_action_error_and_keeps_the_physics(session):
     assert result["after"]["normalized_return"] >= result["before"]["normalized_return"] - 0.05
 
 
+def test_labels_tied_to_their_steps_fit_as_the_plain_demonstration(session):
+    from npmp_studio.analysis.optimise import Demonstration, OptimiseConfig, expert_demonstration, optimise_latents
+    from npmp_studio.model.imitation import encode_reference, make_env
+
+    reference = session.library.load("deepmimic_run")
+    initial = encode_reference(session.model, make_env(reference))
+    demo = expert_demonstration(reference, session.nominal_dir / "deepmimic_run.npz")
+    steps = min(len(initial), len(demo.actions))
+    config = OptimiseConfig(iterations=10)
+    plain, before, after = optimise_latents(session.model, demo, initial, config)
+    spelled = Demonstration(demo.proprio, demo.actions, demo.source, np.arange(len(demo.actions)))
+    indexed, before_i, after_i = optimise_latents(session.model, spelled, initial, config)
+    np.testing.assert_allclose(indexed[:steps], plain[:steps], atol=1e-5)
+    assert before_i == pytest.approx(before, rel=1e-5) and after_i == pytest.approx(after, rel=1e-5)
+    # One more label of step 3, far from the first: step 3's latent moves, the others barely.
+    doubled = spelled.extended(demo.proprio[3:4], np.clip(demo.actions[3:4] + 0.5, -1, 1), np.array([3]))
+    pulled, _, _ = optimise_latents(session.model, doubled, initial, config)
+    moved = np.linalg.norm(pulled[:steps] - indexed[:steps], axis=1)
+    assert moved.argmax() == 3 and moved[3] > 3 * np.median(moved)
+
+
+def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_path):
+    from npmp_studio.analysis.optimise import OptimiseConfig, optimise_clip
+
+    clip = "deepmimic_run"  # 21 steps: its gains are fitted along the nominal in seconds
+    config = OptimiseConfig(relabel_rounds=2, relabel_iterations=40)
+    result = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),
+                           config, experts_work_dir=tmp_path)  # no work folder: as on a fresh checkout
+    assert result["gains"] == "fitted along the nominal" and result["relabel_rounds"] == 2
+    returns = result["round_returns"]  # the one-shot, the fit on the nominal, then each round
+    assert len(returns) == 4
+    run = session.imitate(clip, result["latents"])
+    assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(max(returns), abs=1e-3)
+    assert result["after"]["normalized_return"] >= result["before"]["normalized_return"]
+    assert result["kept"] == ("one-shot" if max(returns) == returns[0] else "optimised")
+
+
 def test_pca_is_deterministic_and_matches_sklearn(session, tmp_path):
     latents = {name: session.latents(name) for name in ("cmu_007_08", "deepmimic_walk", "cmu_002_03")}
     projection = fit_projection(latents)

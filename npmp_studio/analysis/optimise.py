@@ -6,10 +6,19 @@ prior term keeps the latents where the decoder was trained (an unregularised fit
 latents whose closed-loop behaviour is poor although their actions match on the nominal
 states). Its weight, 1e-3, was chosen by scale: a step's action error is ~56 x 0.05^2 = 0.14 and
 its prior term ~latent/2 = 30 at stationarity, so 1e-3 makes it a tenth of the fit.
+
+Relabelling (``relabel_rounds``, DAgger in latent space): a fit on the nominal's states alone
+lowers the action error ten-fold but barely the falls, because in physics the decoder leaves
+the nominal and meets states it was never fitted on. With an expert, each round runs the
+decoder with the current latents in physics, labels every state it visited with what the
+expert's feedback law ``mu_E(s, t) = a*_t - K_t (s - s*_t)`` would do there, and refits the
+latents on all labels so far (each label tied to its step's latent). Every round is run in
+physics anyway, so the clip keeps the latents that did best there, the one-shot's included.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +40,11 @@ class OptimiseConfig:
     learning_rate: float = 0.1
     """60 Adam steps at 0.1 reach the action error of 150 at 0.05 (cmu_007_05: 1.09 -> 0.117 vs 0.113)."""
     prior_weight: float = 1e-3
+    relabel_rounds: int = 0
+    """Rounds of relabelling by the expert's feedback law after the fit (0: eq. 10 alone);
+    clips without an expert skip them."""
+    relabel_iterations: int = 150
+    """Adam steps per round (the labels grow each round; 60 underfit them)."""
 
 
 class OptimisationCancelled(Exception):
@@ -50,6 +64,16 @@ class Demonstration:
     proprio: np.ndarray
     actions: np.ndarray
     source: str
+    steps: np.ndarray | None = None
+    """Latent index of each row (None: row ``t`` is step ``t``); relabelled rows repeat steps."""
+
+    def step_index(self) -> np.ndarray:
+        return np.arange(len(self.actions)) if self.steps is None else self.steps
+
+    def extended(self, proprio: np.ndarray, actions: np.ndarray, steps: np.ndarray) -> "Demonstration":
+        """These rows and the given ones (labels aggregated over relabelling rounds)."""
+        return Demonstration(np.concatenate([self.proprio, proprio]), np.concatenate([self.actions, actions]),
+                             self.source, np.concatenate([self.step_index(), steps]))
 
 
 def expert_demonstration(reference: ReferenceTrajectory, nominal_path: str | Path) -> Demonstration:
@@ -88,9 +112,16 @@ def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, conf
 
     ``should_stop`` is asked before each Adam step (OptimisationCancelled when it says True);
     ``progress`` is told the steps done after each."""
-    steps = min(len(initial), len(demo.actions))
-    proprio = torch.from_numpy(demo.proprio[:steps].astype(np.float32))
-    target = torch.from_numpy(demo.actions[:steps])
+    index = demo.step_index()
+    if demo.steps is None:
+        steps = min(len(initial), len(demo.actions))
+        rows = np.arange(steps)
+    else:
+        steps = len(initial)
+        rows = np.flatnonzero(index < steps)
+    proprio = torch.from_numpy(demo.proprio[rows].astype(np.float32))
+    target = torch.from_numpy(demo.actions[rows].astype(np.float32))
+    row_step = torch.from_numpy(index[rows].astype(np.int64))
     z = torch.tensor(initial[:steps], dtype=torch.float32, requires_grad=True)
     alpha, prior_var = model.config.alpha, 1.0 - model.config.alpha**2
     for parameter in model.parameters():
@@ -98,7 +129,7 @@ def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, conf
     optimiser = torch.optim.Adam([z], lr=config.learning_rate)
 
     def action_error() -> torch.Tensor:
-        return ((model.decode(proprio, z) - target) ** 2).sum(-1)
+        return ((model.decode(proprio, z[row_step]) - target) ** 2).sum(-1)
 
     with torch.no_grad():
         before = action_error().mean().item()
@@ -130,19 +161,78 @@ def run_summary(run: ImitationRun, expert_return: float | None) -> dict:
     }
 
 
+def relabelled_rows(model: NPMP, env, latents: np.ndarray, policy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run the decoder with ``latents`` in physics; every state it visits (until it falls),
+    observed as the decoder sees it, with the expert ``policy``'s action there and the step."""
+    env.reset(0)
+    steps = min(len(latents), env.last_step, len(policy.controls))
+    z = torch.from_numpy(np.asarray(latents, dtype=np.float32))
+    proprio, actions = [], []
+    with torch.no_grad():
+        for t in range(steps):
+            observed, _ = split_observation(env)
+            proprio.append(observed)
+            actions.append(policy.action(env.model, env.data, t))
+            action = model.decode(torch.from_numpy(observed)[None], z[t : t + 1])[0].numpy()
+            if env.step(action).failed:
+                break
+    return np.asarray(proprio), np.asarray(actions, np.float32), np.arange(len(actions))
+
+
+def _physics_score(run: ImitationRun) -> float:
+    """What the clip keeps the best of: the return over the clip's steps (falls end it)."""
+    return float(np.sum(run.rewards[: run.survived_steps]))
+
+
 def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir: str | Path | None,
                   expert_return: float | None, config: OptimiseConfig = OptimiseConfig(), *,
-                  should_stop: StopCheck | None = None, progress: Progress | None = None) -> dict:
+                  should_stop: StopCheck | None = None, progress: Progress | None = None,
+                  experts_work_dir: str | Path | None = None) -> dict:
     """One-shot latents, optimised latents, both run in physics: the CLI's record and the latents.
-    ``should_stop`` and ``progress``: see :func:`optimise_latents`."""
+    ``should_stop`` and ``progress``: see :func:`optimise_latents`. Relabelling takes the
+    expert's gains from ``experts_work_dir`` (default ``runs/experts``) or fits them along the
+    nominal (:func:`npmp_studio.analysis.expert_rollout.find_expert`)."""
     reference = ClipLibrary(library_path).load(clip)
     started = time.perf_counter()
     env = make_env(reference)
     initial = encode_reference(model, env)
     nominal = None if nominal_dir is None else Path(nominal_dir) / f"{clip}.npz"
-    demo = expert_demonstration(reference, nominal) if nominal is not None and nominal.is_file() else reference_demonstration(reference)
+    with_expert = nominal is not None and nominal.is_file()
+    demo = expert_demonstration(reference, nominal) if with_expert else reference_demonstration(reference)
+    rounds = config.relabel_rounds if with_expert else 0
+    total = config.iterations + rounds * config.relabel_iterations
+
+    def progress_from(offset: int) -> Progress | None:
+        return None if progress is None else (lambda done, _: progress(offset + done, total))
+
     latents, error_before, error_after = optimise_latents(model, demo, initial, config,
-                                                          should_stop=should_stop, progress=progress)
+                                                          should_stop=should_stop, progress=progress_from(0))
+    record: dict = {}
+    nominal_demo = demo
+    if rounds:
+        from npmp_studio.analysis.expert_rollout import find_expert
+        from npmp_studio.facade import DEFAULT_REFERENCES_WORK
+
+        work = Path(experts_work_dir) if experts_work_dir is not None else DEFAULT_REFERENCES_WORK.parent / "experts"
+        expert, gains_source = find_expert(clip, work_dir=work, nominal_dir=Path(nominal_dir))
+        one_shot = imitate(model, env, initial)
+        best_latents, best_score = initial, _physics_score(one_shot)
+        scores = [round(best_score, 3)]
+        round_config = dataclasses.replace(config, iterations=config.relabel_iterations)
+        for done in range(rounds + 1):
+            run = imitate(model, env, latents)
+            scores.append(round(_physics_score(run), 3))
+            if _physics_score(run) > best_score:
+                best_latents, best_score = latents, _physics_score(run)
+            if done == rounds:
+                break
+            demo = demo.extended(*relabelled_rows(model, env, latents, expert.policy))
+            latents, _, error_after = optimise_latents(model, demo, latents, round_config, should_stop=should_stop,
+                                                       progress=progress_from(config.iterations + done * config.relabel_iterations))
+        latents = best_latents
+        error_after = action_error_of(model, nominal_demo, latents)
+        record = {"relabel_rounds": rounds, "gains": gains_source,
+                  "round_returns": scores, "kept": "one-shot" if latents is initial else "optimised"}
     seconds = time.perf_counter() - started
     before, after = imitate(model, env, initial), imitate(model, env, latents)
     return {
@@ -151,6 +241,16 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
         "before": {**run_summary(before, expert_return), "action_error": round(error_before, 5)},
         "after": {**run_summary(after, expert_return), "action_error": round(error_after, 5)},
         "seconds": round(seconds, 2),
+        **record,
         "latents": latents,
         "initial_latents": initial,
     }
+
+
+@torch.no_grad()
+def action_error_of(model: NPMP, demo: Demonstration, latents: np.ndarray) -> float:
+    """Mean per-step squared action error of ``latents`` on ``demo``'s own rows."""
+    steps = min(len(latents), len(demo.actions))
+    proprio = torch.from_numpy(demo.proprio[:steps].astype(np.float32))
+    z = torch.from_numpy(np.asarray(latents[:steps], dtype=np.float32))
+    return ((model.decode(proprio, z) - torch.from_numpy(demo.actions[:steps].astype(np.float32))) ** 2).sum(-1).mean().item()

@@ -1,7 +1,7 @@
 """The latent tools' numbers for docs/RESULTS.md: latent optimisation on the failed one-shot
 imitations, and splices between clip categories with and without a transition window.
 
-    python -m npmp_studio.analysis.report EVAL_JSON [--model models/npmp.pt] [--pairs 8]
+    python -m npmp_studio.analysis.report EVAL_JSON [--model models/npmp.pt] [--pairs 8] [--relabel-rounds N]
 
 EVAL_JSON: ``npmp-studio eval --json`` of the same model (picks the failed clips).
 """
@@ -30,15 +30,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--segment", type=int, default=25, help="control steps per segment")
     parser.add_argument("--window", type=int, default=6)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
+    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
-    torch.set_num_threads(2)
+    from npmp_studio.analysis.optimise import OptimiseConfig
+
+    config = OptimiseConfig() if args.relabel_rounds is None else OptimiseConfig(relabel_rounds=args.relabel_rounds)
+    torch.set_num_threads(args.threads)
     session = LatentSession(args.model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
     records = json.loads(args.evaluation.read_text())["clips"]
     failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
     optimised = []
     for clip in failed:
-        result = session.optimise(clip)
-        optimised.append({k: result[k] for k in ("clip", "before", "after", "seconds")})
+        result = session.optimise(clip, config)
+        optimised.append({k: v for k, v in result.items() if k not in ("latents", "initial_latents")})
         print(f"optimise {clip}: {result['before']['relative_return']} -> {result['after']['relative_return']} ({result['seconds']} s)", flush=True)
     trained = set(session.meta["clips"])
     by_category: dict[str, list[str]] = {}
