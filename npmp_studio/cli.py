@@ -205,6 +205,45 @@ def rollouts(
     return 0
 
 
+def dagger(
+    model: Path = DEFAULT_MODEL,
+    library: Path = DEFAULT_REFERENCES,
+    clip: tuple[str, ...] = (),
+    experts_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
+    dataset: Path = DEFAULT_REFERENCES_WORK.parent / "datasets",
+    rollouts: int = 20,
+    noise: float = 0.05,
+    seed: int = 0,
+) -> int:
+    """DAgger data: MODEL's own one-shot runs on each clip, every visited state labelled by the
+    clip's expert (its feedback law), written to DATASET/dagger/<clip>.h5 for ``train --dagger``.
+
+    Args:
+        model: The model whose runs are labelled.
+        library: References library the experts were made on.
+        clip: Only these clips (default: every clip with BC data in DATASET).
+        experts_dir: The experts' work folder (``npmp-studio experts``).
+        dataset: Folder written by ``npmp-studio rollouts``.
+        rollouts: Closed-loop runs per clip (half from the clip start, half from random steps).
+        noise: Action noise std on the model's actions.
+        seed: Base seed.
+    """
+    from npmp_studio.model.dagger import DaggerConfig, build_dagger
+
+    try:
+        if rollouts < 1 or noise < 0:
+            raise ValueError("--rollouts must be at least 1 and --noise >= 0")
+        if not model.is_file():
+            raise FileNotFoundError(f"{model}: no such model")
+        done = build_dagger(model, library, experts_dir, dataset, names=list(clip) or None,
+                            config=DaggerConfig(rollouts=rollouts, noise_std=noise, seed=seed))
+    except (ValueError, FileNotFoundError) as error:
+        print(f"npmp-studio dagger: {error}", file=sys.stderr)
+        return 2
+    print(f"wrote {dataset / 'dagger'}: {len(done)} clips")
+    return 0
+
+
 def train(
     config: Path | None = None,
     preset: Literal["auto", "paper", "cpu"] = "auto",
@@ -217,6 +256,8 @@ def train(
     steps: int | None = None,
     seed: int | None = None,
     clip: tuple[str, ...] = (),
+    mirror: bool | None = None,
+    dagger: bool | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
 
@@ -233,6 +274,9 @@ def train(
         steps: Gradient steps.
         seed: Seed of sampling and initialisation.
         clip: Train on these clips only (default: the training split).
+        mirror: Also train on the mirrored rollouts (bc_mirrored/; default: the config's).
+        dagger: Also train on a model's own runs labelled by the experts (dagger/, from
+            ``npmp-studio dagger``; default: the config's).
     """
     import dataclasses
 
@@ -254,7 +298,8 @@ def train(
             model = dataclasses.replace(model, latent_size=latent_size)
         if alpha is not None:
             model = dataclasses.replace(model, alpha=alpha)
-        overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed}.items() if v is not None}
+        overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
+                                       "mirror": mirror, "dagger": dagger}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)
@@ -566,6 +611,7 @@ COMMANDS = {
     "references": references,
     "experts": experts,
     "rollouts": rollouts,
+    "dagger": dagger,
     "train": train,
     "eval": evaluate,
     "optimize-latents": optimize_latents,

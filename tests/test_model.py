@@ -99,3 +99,67 @@ def test_tiny_training_lowers_the_loss_resumes_and_imitates_better_than_untraine
         env = make_env(reference)
         scores.append(imitate(model, env, encode_reference(model, env)).normalized_return)
     assert scores[1] > scores[0] + 0.05, scores
+
+
+# --- DAgger: the model's own runs, labelled by the expert ---------------------------------------
+
+
+def test_dagger_rows_are_the_models_one_shot_run_labelled_by_the_expert(tmp_path):
+    from conftest import require_data
+    from npmp_studio.analysis.expert_rollout import find_expert
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_REFERENCES
+    from npmp_studio.model.dagger import DaggerConfig, dagger_rollouts, one_shot_latents, reference_on_itself
+    from npmp_studio.model.imitation import encode_reference, imitate, make_env
+    from npmp_studio.model.train import load_model
+
+    require_data()
+    model, _, _ = load_model(DEFAULT_MODEL)
+    clip = "deepmimic_run"  # 21 steps: its gains are fitted along the shipped nominal in seconds
+    reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
+    expert, _ = find_expert(clip, work_dir=tmp_path, nominal_dir=DEFAULT_EXPERTS_SUMMARY.parent / "experts")
+    rows = dagger_rollouts(model, reference, expert, DaggerConfig(rollouts=2, noise_std=0.0, random_start_fraction=0.5))
+    env = make_env(reference)
+    latents = encode_reference(model, env)
+    np.testing.assert_allclose(one_shot_latents(model, reference_on_itself(env)), latents, atol=1e-6)
+    # Episode 0, without noise, is the one-shot imitation itself; episode 1 starts mid-clip.
+    run = imitate(model, env, latents)
+    length = rows.episode_length[0]
+    assert rows.episode_start_step.tolist()[0] == 0 and rows.episode_start_step[1] > 0
+    assert length == len(run.rewards)
+    np.testing.assert_allclose(rows.reward[:length], run.rewards, atol=1e-5)
+    # Each row: the encoder's input of the reference on itself, and the expert's action at the state.
+    features = reference_on_itself(env)
+    np.testing.assert_allclose(rows.reference, features[rows.time_step], atol=1e-6)
+    t = 5
+    nq, nv = env.model.nq, env.model.nv
+    env.reset(0)
+    env.data.qpos[:], env.data.qvel[:], env.data.act[:] = rows.state[t, :nq], rows.state[t, nq : nq + nv], rows.state[t, nq + nv :]
+    np.testing.assert_allclose(rows.mean_action[t], expert.policy.action(env.model, env.data, int(rows.time_step[t])), atol=1e-5)
+    assert not np.allclose(rows.mean_action[:length], rows.action[:length])  # labels are the expert's, not the model's
+
+
+def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_dataset):
+    import shutil
+
+    from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES
+    from npmp_studio.model.dagger import DaggerConfig, build_dagger
+    from npmp_studio.model.data import data_hash, load_bc
+    from npmp_studio.model.train import train
+
+    dataset = tmp_path / "data"
+    shutil.copytree(two_clip_dataset, dataset)
+    clips = ["cmu_007_08", "deepmimic_jog"]
+    config = TrainConfig(model=TINY, batch_size=8, sequence_length=10, steps=2, clips=tuple(clips), mirror=False, dagger=True)
+    with pytest.raises(FileNotFoundError, match="npmp-studio dagger"):
+        train(config, dataset, tmp_path / "run", progress=False)
+    experts = two_clip_dataset.parent / "experts"
+    assert build_dagger(DEFAULT_MODEL, DEFAULT_REFERENCES, experts, dataset, config=DaggerConfig(rollouts=2), progress=False) == clips
+    stamps = [(dataset / "dagger" / f"{c}.h5").stat().st_mtime_ns for c in clips]
+    build_dagger(DEFAULT_MODEL, DEFAULT_REFERENCES, experts, dataset, config=DaggerConfig(rollouts=2), progress=False)
+    assert [(dataset / "dagger" / f"{c}.h5").stat().st_mtime_ns for c in clips] == stamps  # current: kept
+    plain, both = load_bc(dataset, clips, 10), load_bc(dataset, clips, 10, dagger=True)
+    assert len(both.proprio) > len(plain.proprio)
+    assert data_hash(dataset, clips, "bc", dagger=True) != data_hash(dataset, clips, "bc")
+    train(config, dataset, tmp_path / "run", progress=False)
+    assert (tmp_path / "run" / "model.pt").is_file()

@@ -55,9 +55,12 @@ def comparison_markdown(outcome: OptimiseOutcome) -> str:
     """Before (one-shot) and after (optimised) of one latent optimisation, as a table."""
     before, after = outcome.one_shot, outcome.rollout
     record = outcome.result
+    how = f"fit to the {record['demonstration']}'s actions"
+    if record.get("relabel_rounds"):
+        kept = "its one-shot latents did best in physics and were kept" if record.get("kept") == "one-shot" else "the best in physics kept"
+        how += f", then {record['relabel_rounds']} rounds relabelled by the expert's feedback law; {kept}"
     return "\n".join([
-        f"**Optimised {record['clip']}** in {record['seconds']:.1f} s "
-        f"(fit to the {record['demonstration']}'s actions)",
+        f"**Optimised {record['clip']}** in {record['seconds']:.1f} s ({how})",
         "",
         "| | before | after |",
         "|---|---|---|",

@@ -41,6 +41,9 @@ class TrainConfig:
     mirror: bool = True
     """Also train on the left/right mirrored rollouts (``bc_mirrored/`` of the dataset, written by
     ``npmp-studio rollouts``), as the paper does. BC only: the LFPC copies are not mirrored."""
+    dagger: bool = False
+    """Also train on a model's own one-shot runs labelled by the experts (``dagger/`` of the
+    dataset, written by ``npmp-studio dagger``). BC only."""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

@@ -35,18 +35,18 @@ def dataset_clips(dataset_dir: str | Path, split: str | None = "train") -> list[
     return names
 
 
-def data_kinds(objective: str, mirror: bool) -> tuple[str, ...]:
+def data_kinds(objective: str, mirror: bool, dagger: bool = False) -> tuple[str, ...]:
     """The dataset folders a run reads."""
     if objective == "lfpc":
         return ("bc", "lfpc")
-    return ("bc", "bc_mirrored") if mirror else ("bc",)
+    return ("bc",) + (("bc_mirrored",) if mirror else ()) + (("dagger",) if dagger else ())
 
 
-def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror: bool = False) -> str:
+def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror: bool = False, dagger: bool = False) -> str:
     """SHA-1 over the bytes of every file the run reads (which clips, rollouts and experts)."""
     digest = hashlib.sha1(objective.encode())
     for clip in clips:
-        for kind in data_kinds(objective, mirror):
+        for kind in data_kinds(objective, mirror, dagger):
             path = Path(dataset_dir) / kind / f"{clip}.h5"
             digest.update(f"{kind}/{clip}".encode())
             with open(path, "rb") as f:
@@ -69,13 +69,17 @@ class BCData:
         return self.proprio[index], self.reference[index], self.target[index]
 
 
-def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False) -> BCData:
-    """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies)."""
+def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False) -> BCData:
+    """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies; with ``dagger``,
+    the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`)."""
     proprio, reference, target, starts, offset = [], [], [], [], 0
-    paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror) for clip in clips]
+    paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror, dagger) for clip in clips]
     for path in paths:
         clip = path.stem
         if not path.is_file():
+            if path.parent.name == "dagger":
+                raise FileNotFoundError(f"{path}: no DAgger data for clip {clip!r} (run `npmp-studio dagger` first, "
+                                        "or set \"dagger\": false in the training config)")
             hint = " or set \"mirror\": false in the training config" if path.parent.name == "bc_mirrored" else ""
             raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first{hint})")
         with _open(path, FORMAT_BC) as f:

@@ -73,7 +73,8 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     run_dir.mkdir(parents=True, exist_ok=True)
     config_path, checkpoint_path = run_dir / "config.json", run_dir / "checkpoint.pt"
     if config_path.is_file() and checkpoint_path.is_file():
-        saved, wanted = json.loads(config_path.read_text()), json.loads(config.to_json())
+        # Through TrainConfig: a setting added since the run was saved reads as its default.
+        saved, wanted = json.loads(TrainConfig.from_dict(json.loads(config_path.read_text())).to_json()), json.loads(config.to_json())
         saved.pop("steps", None), wanted.pop("steps", None)  # a run may be extended
         if saved != wanted:
             raise ValueError(f"{run_dir}: holds a run of another configuration; choose a new --run-dir")
@@ -81,8 +82,8 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     if not clips:
         raise ValueError(f"{dataset_dir}: no training clips with rollouts")
     length = config.sequence_length
-    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror)
-    digest = data_hash(dataset_dir, clips, config.objective, config.mirror)
+    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror, config.dagger)
+    digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if config.objective == "lfpc":

@@ -1,0 +1,153 @@
+"""DAgger data for the NPMP: the model's own one-shot imitations, labelled by the experts.
+
+Behavioural cloning trains the decoder on states near the experts' (their noisy rollouts); in
+one-shot imitation the decoder drives the body itself, drifts into states it never saw and
+falls. DAgger (Ross et al. 2011) closes the gap: run the current model closed loop, label every
+state it visits with what the expert's feedback law ``mu_E(s, t) = a*_t - K_t (s - s*_t)``
+would do there, and train on those labels beside the BC data. (The paper's LFPC answers the
+same problem with the experts' Jacobians around their nominal; these labels come from the same
+law, at the states the model actually reaches.)
+
+What is logged matches how one-shot imitation runs (``model.imitation``): the latent of step t
+is the encoder's posterior mean along the clip's own reference, so the reference features stored
+for the encoder are those of the reference placed on itself, and the proprioception is the
+model's body's. Rows go to ``<dataset>/dagger/<clip>.h5`` in the BC layout (``mean_action`` is
+the expert's label), so training reads them as more BC data (``TrainConfig.dagger``).
+
+    npmp-studio dagger --model models/npmp.pt --dataset runs/datasets --experts-dir runs/experts
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.datasets.bc import Rollouts, start_on_nominal
+from npmp_studio.datasets.features import physics_state, split_observation
+from npmp_studio.experts.stage import Expert
+from npmp_studio.model.imitation import make_env
+from npmp_studio.model.networks import NPMP
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    rollouts: int = 20
+    """Closed-loop runs of the model per clip."""
+    noise_std: float = 0.05
+    """Action noise on the model's actions (wider coverage of the states around its own runs)."""
+    random_start_fraction: float = 0.5
+    """Share of runs that start on the expert's nominal state at a random step (the model falls
+    early on many clips; these cover the rest of the clip); the others start as one-shot
+    imitation does."""
+    seed: int = 0
+
+
+def reference_on_itself(env) -> np.ndarray:
+    """(last_step, R) the reference features of the clip's own states, as the one-shot encoder sees them."""
+    features = []
+    env.reset(0)
+    for t in range(env.last_step):
+        hold = env.hold_action(env.reference.joints[t])
+        env.place(env.reference.qpos(t), env.reference.qvel(t), hold, t, hold)
+        features.append(split_observation(env)[1])
+    return np.asarray(features, np.float32)
+
+
+@torch.no_grad()
+def one_shot_latents(model: NPMP, reference_features: np.ndarray) -> np.ndarray:
+    """The encoder's posterior means along ``reference_features`` from z_{-1} = 0."""
+    z_prev = torch.zeros(1, model.config.latent_size)
+    means = []
+    for row in torch.from_numpy(reference_features):
+        mean, _ = model.encode_step(row[None], z_prev)
+        means.append(mean[0])
+        z_prev = mean
+    return torch.stack(means).numpy()
+
+
+@torch.no_grad()
+def dagger_rollouts(model: NPMP, reference: ReferenceTrajectory, expert: Expert, config: DaggerConfig = DaggerConfig()) -> Rollouts:
+    """The model's closed-loop runs on ``reference``, each state labelled by ``expert``."""
+    env = make_env(reference)
+    features = reference_on_itself(env)
+    latents = torch.from_numpy(one_shot_latents(model, features))
+    steps = min(expert.steps, env.last_step)
+    columns: dict[str, list] = {k: [] for k in ("proprio", "reference", "state", "time_step", "mean_action", "action", "reward")}
+    starts, lengths, start_steps, seeds, failed = [], [], [], [], []
+    for episode in range(config.rollouts):
+        seed = config.seed * 1_000_003 + episode
+        rng = np.random.default_rng(seed)
+        random_start = episode >= round(config.rollouts * (1.0 - config.random_start_fraction))
+        first = int(rng.integers(0, max(steps - 10, 1))) if random_start else 0
+        if first:
+            start_on_nominal(env, expert, first)
+        else:
+            env.reset(0)  # where one-shot imitation starts: the reference's first frame
+        starts.append(len(columns["reward"]))
+        start_steps.append(first)
+        seeds.append(seed)
+        fell = False
+        for t in range(first, steps):
+            proprio, _ = split_observation(env)
+            label = expert.policy.action(env.model, env.data, t)
+            action = model.decode(torch.from_numpy(proprio)[None], latents[t : t + 1])[0].numpy()
+            noisy = np.clip(action + config.noise_std * rng.standard_normal(action.shape), -1.0, 1.0)
+            columns["proprio"].append(proprio)
+            columns["reference"].append(features[t])
+            columns["state"].append(physics_state(env).astype(np.float32))
+            columns["time_step"].append(t)
+            columns["mean_action"].append(label.astype(np.float32))
+            columns["action"].append(noisy.astype(np.float32))
+            result = env.step(noisy)
+            columns["reward"].append(np.float32(result.reward))
+            if result.failed:
+                fell = True
+                break
+        lengths.append(len(columns["reward"]) - starts[-1])
+        failed.append(fell)
+    arrays = {k: np.asarray(v) for k, v in columns.items()}
+    arrays["time_step"] = arrays["time_step"].astype(np.int32)
+    return Rollouts(**arrays, episode_start=np.asarray(starts, np.int64), episode_length=np.asarray(lengths, np.int64),
+                    episode_start_step=np.asarray(start_steps, np.int64), episode_seed=np.asarray(seeds, np.int64),
+                    episode_failed=np.asarray(failed, bool))
+
+
+def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,
+                 names: list[str] | None = None, config: DaggerConfig = DaggerConfig(), progress: bool = True) -> list[str]:
+    """``dagger/<clip>.h5`` for every clip with BC data in ``dataset_dir`` (or ``names``);
+    a file of the same model, expert and settings is kept. Returns the clips written or kept."""
+    from tqdm import tqdm
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.datasets.stage import FORMAT_BC, _current, _expert_key, _file_digest, _write_h5
+    from npmp_studio.experts.stage import load_expert
+    from npmp_studio.model.data import dataset_clips
+    from npmp_studio.model.train import load_model
+
+    model, _, _ = load_model(model_path)
+    model_id = _file_digest(Path(model_path))[:12]  # data of another model is made again
+    library = ClipLibrary(library_path)
+    names = list(names) if names else dataset_clips(dataset_dir, None)
+    out = Path(dataset_dir) / "dagger"
+    settings = json.dumps({**asdict(config), "model": model_id}, sort_keys=True)
+    done = []
+    for name in tqdm(names, desc="dagger", unit="clip", disable=not progress):
+        path = out / f"{name}.h5"
+        key = _expert_key(Path(experts_dir), name)
+        if not _current(path, key, settings):
+            reference = library.load(name)
+            expert = load_expert(experts_dir, name)
+            rollouts = dagger_rollouts(model, reference, expert, config)
+            arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
+            arrays["reference"] = arrays["reference"].astype(np.float16)
+            attrs = {"clip": name, "split": reference.info.split, "category": reference.info.category, "expert_key": key,
+                     "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s, "format": FORMAT_BC,
+                     "config": settings, "dagger_of": str(model_path)}
+            _write_h5(path, attrs, arrays)
+        done.append(name)
+    return done
