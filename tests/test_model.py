@@ -109,8 +109,8 @@ def test_dagger_rows_are_the_models_one_shot_run_labelled_by_the_expert(tmp_path
     from npmp_studio.analysis.expert_rollout import find_expert
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_REFERENCES
-    from npmp_studio.model.dagger import DaggerConfig, dagger_rollouts, one_shot_latents, reference_on_itself
-    from npmp_studio.model.imitation import encode_reference, imitate, make_env
+    from npmp_studio.model.dagger import DaggerConfig, dagger_rollouts
+    from npmp_studio.model.imitation import encode_features, encode_reference, imitate, make_env, reference_on_itself
     from npmp_studio.model.train import load_model
 
     require_data()
@@ -121,7 +121,7 @@ def test_dagger_rows_are_the_models_one_shot_run_labelled_by_the_expert(tmp_path
     rows = dagger_rollouts(model, reference, expert, DaggerConfig(rollouts=2, noise_std=0.0, random_start_fraction=0.5))
     env = make_env(reference)
     latents = encode_reference(model, env)
-    np.testing.assert_allclose(one_shot_latents(model, reference_on_itself(env)), latents, atol=1e-6)
+    np.testing.assert_allclose(encode_features(model, reference_on_itself(env)), latents, atol=1e-6)
     # Episode 0, without noise, is the one-shot imitation itself; episode 1 starts mid-clip.
     run = imitate(model, env, latents)
     length = rows.episode_length[0]

@@ -9,6 +9,7 @@ the proprioception, the reference features, the physics state, the expert's mean
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -57,32 +58,40 @@ def start_on_nominal(env: TrackingEnv, expert: Expert, step: int) -> None:
     env.place(state[: body.nq], state[body.nq : body.nq + body.nv], state[body.nq + body.nv :], step, last_control)
 
 
-def roll_out(reference: ReferenceTrajectory, expert: Expert, config: RolloutConfig) -> Rollouts:
-    env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
+StepRule = Callable[[TrackingEnv, int, np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray, np.ndarray]]
+"""``(env, t, proprio, reference features, rng) -> (reference features to log, label, action
+to execute)``: what one logged step records and does."""
+
+
+def collect_episodes(env: TrackingEnv, expert: Expert, *, rollouts: int, random_start_fraction: float, seed: int,
+                     step_rule: StepRule, start: Callable[[TrackingEnv, int], None] | None = None) -> Rollouts:
+    """Episodes from the clip start or (the last ``random_start_fraction``) from a random
+    nominal step, each until the clip ends or the termination fires; ``step_rule`` decides
+    each step. ``start(env, step)`` places the body (default: on the expert's nominal)."""
+    start = start or (lambda e, step: start_on_nominal(e, expert, step))
     steps = min(expert.steps, env.last_step)
     columns: dict[str, list] = {k: [] for k in ("proprio", "reference", "state", "time_step", "mean_action", "action", "reward")}
     starts, lengths, start_steps, seeds, failed = [], [], [], [], []
-    for episode in range(config.rollouts):
-        seed = config.seed * 1_000_003 + episode
-        rng = np.random.default_rng(seed)
-        random_start = episode >= round(config.rollouts * (1.0 - config.random_start_fraction))
+    for episode in range(rollouts):
+        episode_seed = seed * 1_000_003 + episode
+        rng = np.random.default_rng(episode_seed)
+        random_start = episode >= round(rollouts * (1.0 - random_start_fraction))
         first = int(rng.integers(0, max(steps - 10, 1))) if random_start else 0
-        start_on_nominal(env, expert, first)
+        start(env, first)
         starts.append(len(columns["reward"]))
         start_steps.append(first)
-        seeds.append(seed)
+        seeds.append(episode_seed)
         fell = False
         for t in range(first, steps):
             proprio, ref = split_observation(env)
-            mean = expert.policy.action(env.model, env.data, t)
-            noisy = np.clip(mean + config.noise_std * rng.standard_normal(mean.shape), -1.0, 1.0)
+            logged_ref, label, action = step_rule(env, t, proprio, ref, rng)
             columns["proprio"].append(proprio)
-            columns["reference"].append(ref)
+            columns["reference"].append(logged_ref)
             columns["state"].append(physics_state(env).astype(np.float32))
             columns["time_step"].append(t)
-            columns["mean_action"].append(mean.astype(np.float32))
-            columns["action"].append(noisy.astype(np.float32))
-            result = env.step(noisy)
+            columns["mean_action"].append(label.astype(np.float32))
+            columns["action"].append(action.astype(np.float32))
+            result = env.step(action)
             columns["reward"].append(np.float32(result.reward))
             if result.failed:
                 fell = True
@@ -94,3 +103,15 @@ def roll_out(reference: ReferenceTrajectory, expert: Expert, config: RolloutConf
     return Rollouts(**arrays, episode_start=np.asarray(starts, np.int64), episode_length=np.asarray(lengths, np.int64),
                     episode_start_step=np.asarray(start_steps, np.int64), episode_seed=np.asarray(seeds, np.int64),
                     episode_failed=np.asarray(failed, bool))
+
+
+def roll_out(reference: ReferenceTrajectory, expert: Expert, config: RolloutConfig) -> Rollouts:
+    """The expert under i.i.d. action noise; the label is its mean action."""
+    env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
+
+    def noisy_expert(env: TrackingEnv, t: int, proprio: np.ndarray, ref: np.ndarray, rng: np.random.Generator):
+        mean = expert.policy.action(env.model, env.data, t)
+        return ref, mean, np.clip(mean + config.noise_std * rng.standard_normal(mean.shape), -1.0, 1.0)
+
+    return collect_episodes(env, expert, rollouts=config.rollouts, random_start_fraction=config.random_start_fraction,
+                            seed=config.seed, step_rule=noisy_expert)

@@ -27,10 +27,9 @@ import numpy as np
 import torch
 
 from npmp_studio.clips.trajectory import ReferenceTrajectory
-from npmp_studio.datasets.bc import Rollouts, start_on_nominal
-from npmp_studio.datasets.features import physics_state, split_observation
+from npmp_studio.datasets.bc import Rollouts, collect_episodes, start_on_nominal
 from npmp_studio.experts.stage import Expert
-from npmp_studio.model.imitation import make_env
+from npmp_studio.model.imitation import encode_features, make_env, reference_on_itself
 from npmp_studio.model.networks import NPMP
 
 
@@ -47,74 +46,26 @@ class DaggerConfig:
     seed: int = 0
 
 
-def reference_on_itself(env) -> np.ndarray:
-    """(last_step, R) the reference features of the clip's own states, as the one-shot encoder sees them."""
-    features = []
-    env.reset(0)
-    for t in range(env.last_step):
-        hold = env.hold_action(env.reference.joints[t])
-        env.place(env.reference.qpos(t), env.reference.qvel(t), hold, t, hold)
-        features.append(split_observation(env)[1])
-    return np.asarray(features, np.float32)
-
-
-@torch.no_grad()
-def one_shot_latents(model: NPMP, reference_features: np.ndarray) -> np.ndarray:
-    """The encoder's posterior means along ``reference_features`` from z_{-1} = 0."""
-    z_prev = torch.zeros(1, model.config.latent_size)
-    means = []
-    for row in torch.from_numpy(reference_features):
-        mean, _ = model.encode_step(row[None], z_prev)
-        means.append(mean[0])
-        z_prev = mean
-    return torch.stack(means).numpy()
-
-
 @torch.no_grad()
 def dagger_rollouts(model: NPMP, reference: ReferenceTrajectory, expert: Expert, config: DaggerConfig = DaggerConfig()) -> Rollouts:
     """The model's closed-loop runs on ``reference``, each state labelled by ``expert``."""
     env = make_env(reference)
     features = reference_on_itself(env)
-    latents = torch.from_numpy(one_shot_latents(model, features))
-    steps = min(expert.steps, env.last_step)
-    columns: dict[str, list] = {k: [] for k in ("proprio", "reference", "state", "time_step", "mean_action", "action", "reward")}
-    starts, lengths, start_steps, seeds, failed = [], [], [], [], []
-    for episode in range(config.rollouts):
-        seed = config.seed * 1_000_003 + episode
-        rng = np.random.default_rng(seed)
-        random_start = episode >= round(config.rollouts * (1.0 - config.random_start_fraction))
-        first = int(rng.integers(0, max(steps - 10, 1))) if random_start else 0
-        if first:
-            start_on_nominal(env, expert, first)
+    latents = torch.from_numpy(encode_features(model, features))
+
+    def model_step(env, t: int, proprio: np.ndarray, _ref: np.ndarray, rng: np.random.Generator):
+        label = expert.policy.action(env.model, env.data, t)
+        action = model.decode(torch.from_numpy(proprio)[None], latents[t : t + 1])[0].numpy()
+        return features[t], label, np.clip(action + config.noise_std * rng.standard_normal(action.shape), -1.0, 1.0)
+
+    def start(env, step: int) -> None:
+        if step:
+            start_on_nominal(env, expert, step)
         else:
             env.reset(0)  # where one-shot imitation starts: the reference's first frame
-        starts.append(len(columns["reward"]))
-        start_steps.append(first)
-        seeds.append(seed)
-        fell = False
-        for t in range(first, steps):
-            proprio, _ = split_observation(env)
-            label = expert.policy.action(env.model, env.data, t)
-            action = model.decode(torch.from_numpy(proprio)[None], latents[t : t + 1])[0].numpy()
-            noisy = np.clip(action + config.noise_std * rng.standard_normal(action.shape), -1.0, 1.0)
-            columns["proprio"].append(proprio)
-            columns["reference"].append(features[t])
-            columns["state"].append(physics_state(env).astype(np.float32))
-            columns["time_step"].append(t)
-            columns["mean_action"].append(label.astype(np.float32))
-            columns["action"].append(noisy.astype(np.float32))
-            result = env.step(noisy)
-            columns["reward"].append(np.float32(result.reward))
-            if result.failed:
-                fell = True
-                break
-        lengths.append(len(columns["reward"]) - starts[-1])
-        failed.append(fell)
-    arrays = {k: np.asarray(v) for k, v in columns.items()}
-    arrays["time_step"] = arrays["time_step"].astype(np.int32)
-    return Rollouts(**arrays, episode_start=np.asarray(starts, np.int64), episode_length=np.asarray(lengths, np.int64),
-                    episode_start_step=np.asarray(start_steps, np.int64), episode_seed=np.asarray(seeds, np.int64),
-                    episode_failed=np.asarray(failed, bool))
+
+    return collect_episodes(env, expert, rollouts=config.rollouts, random_start_fraction=config.random_start_fraction,
+                            seed=config.seed, step_rule=model_step, start=start)
 
 
 def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,

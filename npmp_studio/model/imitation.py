@@ -32,15 +32,27 @@ def make_env(reference: ReferenceTrajectory) -> TrackingEnv:
     return TrackingEnv(ReferenceFeatures.from_trajectory(reference), EVAL_CONFIG)
 
 
-@torch.no_grad()
-def encode_reference(model: NPMP, env: TrackingEnv) -> np.ndarray:
-    """(last_step, latent) posterior means along the environment's clip, from z_{-1} = 0."""
+def reference_on_itself(env: TrackingEnv) -> np.ndarray:
+    """(last_step, R) the reference features of the clip's own states (the body placed on each
+    reference frame): what the one-shot encoder sees."""
     features = []
     env.reset(0)
     for t in range(env.last_step):
         hold = env.hold_action(env.reference.joints[t])
         env.place(env.reference.qpos(t), env.reference.qvel(t), hold, t, hold)
         features.append(split_observation(env)[1])
+    return np.asarray(features)
+
+
+@torch.no_grad()
+def encode_reference(model: NPMP, env: TrackingEnv) -> np.ndarray:
+    """(last_step, latent) posterior means along the environment's clip, from z_{-1} = 0."""
+    return encode_features(model, reference_on_itself(env))
+
+
+@torch.no_grad()
+def encode_features(model: NPMP, features: np.ndarray) -> np.ndarray:
+    """(T, latent) posterior means along reference ``features`` (T, R), from z_{-1} = 0."""
     reference = torch.from_numpy(np.asarray(features))
     z_prev = torch.zeros(1, model.config.latent_size)
     means = []
