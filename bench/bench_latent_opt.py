@@ -1,11 +1,13 @@
-"""Latent optimisation speed: one ~4 s clip (cmu_007_05, 137 control steps) optimised with the
-default settings, against one physics rollout of the decoder on the same clip, side by side.
+"""Latent optimisation speed: one ~4 s clip (cmu_007_05, 137 control steps) optimised by eq. 10
+alone and with the default relabelling rounds, against one physics rollout of the decoder on the
+same clip, side by side.
 
     python bench/bench_latent_opt.py [--model models/npmp.pt] [--clip cmu_007_05] [--repeats 3]
 
 Target (issue 5): <= 5 s for the optimisation on this 2-core machine. Reports the median of the
-repeats: the whole optimisation (demonstration states observed, encoder latents, Adam
-iterations) and a closed-loop rollout, and their ratio.
+repeats: eq. 10's fit (demonstration states observed, encoder latents, Adam iterations), a
+closed-loop rollout, their ratio, and once the whole default optimisation (``optimise_clip``:
+the fit, the relabelling rounds, each run in physics).
 """
 
 from __future__ import annotations
@@ -50,8 +52,18 @@ def main() -> None:
         rollout_s.append(time.perf_counter() - started)
     opt, roll = statistics.median(optimise_s), statistics.median(rollout_s)
     print(f"clip {args.clip}: {len(latents)} steps ({len(latents) * reference.dt_s:.1f} s), torch threads {args.threads}")
-    print(f"latent optimisation: {opt:.2f} s (action error {before:.3f} -> {after:.3f}); target <= 5 s: {'met' if opt <= 5 else 'NOT met'}")
+    print(f"latent optimisation, eq. 10: {opt:.2f} s (action error {before:.3f} -> {after:.3f}); target <= 5 s: {'met' if opt <= 5 else 'NOT met'}")
     print(f"one decoder rollout in physics: {roll:.2f} s; optimisation / rollout = {opt / roll:.1f}")
+    default = OptimiseConfig()
+    if default.relabel_rounds:
+        from npmp_studio.analysis.optimise import optimise_clip
+        from npmp_studio.model.imitation import expert_returns
+
+        started = time.perf_counter()
+        result = optimise_clip(model, DEFAULT_REFERENCES, args.clip, nominal.parent, expert_returns(DEFAULT_EXPERTS_SUMMARY).get(args.clip), default)
+        whole = time.perf_counter() - started
+        print(f"default optimisation ({default.relabel_rounds} relabelling rounds, gains: {result['gains']}): {whole:.1f} s = "
+              f"{whole / roll:.0f} rollouts; relative return {result['before']['relative_return']} -> {result['after']['relative_return']}")
 
 
 if __name__ == "__main__":

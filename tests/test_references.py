@@ -167,7 +167,7 @@ def test_a_long_unsupported_phase_is_not_taken_for_a_flight():
 
 
 def test_a_time_scaled_clip_is_the_same_motion_on_a_finer_time_grid(shipped):
-    from npmp_studio.references.timescale import scaled_frame_count, time_scaled
+    from npmp_studio.references.timescale import scaled_frame_count, source_times, time_scaled
 
     clip = shipped.reference("deepmimic_punch")
     assert time_scaled(clip, 1.0) is clip
@@ -184,6 +184,14 @@ def test_a_time_scaled_clip_is_the_same_motion_on_a_finer_time_grid(shipped):
     assert abs(speed(slow) / speed(clip) - 0.5) < 0.05
     with pytest.raises(ValueError, match="deepmimic_punch: time scale"):
         time_scaled(clip, 0.0)
+    # Kept frames (a flight) keep their speed: only the others stretch.
+    keep = np.zeros(clip.num_frames, bool)
+    keep[10:15] = True  # intervals 9-15 touch it
+    times = source_times(clip.num_frames, 2.0, keep)
+    steps = np.diff(times)
+    assert np.allclose(steps[times[:-1] >= 9.0 - 1e-9][:6], 1.0)  # flight: one source frame a frame
+    assert np.allclose(steps[:18], 0.5)  # before it: half
+    assert len(times) == 1 + 2 * (clip.num_frames - 1 - 6) + 6
 
 
 def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_path):
@@ -219,7 +227,8 @@ def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_pa
     own = shipped.reference(name)
     library = ClipLibrary(tmp_path / "slow.h5")
     kept = library.load(name)
-    assert kept.num_frames == scaled_frame_count(own.num_frames, report["time_scale"])
+    if report["time_scale"] > 1.0:  # slower, though its flights kept their speed
+        assert own.num_frames < kept.num_frames <= scaled_frame_count(own.num_frames, report["time_scale"])
     assert kept.mocap_keypoints_m.shape[0] == kept.num_frames
     assert library.extras(name)["ctrl"].shape == (kept.num_frames, 56)
     assert kept.info.report.notes["references"]["time_scale"] == report["time_scale"]

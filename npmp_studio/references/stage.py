@@ -76,6 +76,8 @@ class ReferenceConfig:
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
+        else:
+            settings["time_scaling"] = "supported frames only"  # flights keep their speed (timescale.py)
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -105,6 +107,14 @@ def target_miss(report: dict) -> float:
     return max(after["residual_force_mean_n"] / FORCE_TARGET_N, after["max_torque_ratio"] / TORQUE_RATIO_TARGET)
 
 
+def flight_mask(labels: np.ndarray) -> np.ndarray:
+    """(T,) True on the frames of a flight phase (which a slow-down leaves at their speed)."""
+    mask = np.zeros(len(labels), bool)
+    for start, stop in flight_phases(labels):
+        mask[start:stop] = True
+    return mask
+
+
 def own_speed_config(config: ReferenceConfig) -> ReferenceConfig:
     """``config`` without time scaling: what the stage computes for a clip at its own speed."""
     return dataclasses.replace(config, time_scales=(1.0,))
@@ -117,14 +127,16 @@ def process_clip(
     or torque target, at each slower ``config.time_scales`` in turn. ``own_speed``: the result
     already computed at scale 1 under ``own_speed_config(config)`` (reused, not recomputed)."""
     body = load_humanoid()
-    before = _measure(body, clip.qpos, label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts), clip.dt_s)
+    labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
+    before = _measure(body, clip.qpos, labels, clip.dt_s)
+    flights = flight_mask(labels)
     best: ClipResult | None = None
     tries = []
     for scale in config.time_scales:
         if scale == 1.0 and own_speed is not None:
             result = own_speed
         else:
-            result = _process_at_speed(body, time_scaled(clip, scale), config)
+            result = _process_at_speed(body, time_scaled(clip, scale, flights), config)
         miss = target_miss(result.report)
         tries.append({"time_scale": scale, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                       "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
@@ -247,7 +259,12 @@ def build_references(
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
         # A slowed clip's mocap keypoints slow with it (recomputed: the resampling is deterministic).
-        timed = time_scaled(clip, float(result.report.get("time_scale", 1.0)))
+        scale = float(result.report.get("time_scale", 1.0))
+        flights = None
+        if scale != 1.0:
+            body = load_humanoid()
+            flights = flight_mask(label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts))
+        timed = time_scaled(clip, scale, flights)
         clips.append(dataclasses.replace(timed, qpos=result.qpos).with_info(report=new_report))
         extras[name] = {"contacts": result.contacts.astype(np.uint8), "ctrl": result.ctrl.astype(np.float32),
                         "act0": result.act0.astype(np.float32)}

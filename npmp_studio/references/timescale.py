@@ -5,6 +5,12 @@ or more root force than the feet can give, may be feasible a little slower: acce
 with 1 / scale^2, so gravity's share of the load rises and the joint torques fall. The shared
 experts notes saw a 1.4x slow-down halve a run's residual force. The stage tries slow-downs only
 where the clip misses its targets at its own speed, and reports the scale it kept.
+
+Flights keep their own duration: a ballistic flight played slower would have to rise higher
+(its height grows with the square of its duration), so a uniform slow-down makes a jump's
+take-off harder, not easier (measured: subject 1's jumps needed 1.3 -> 1.5-1.9x their ankle
+limits at 1.2x). Only the supported frames are slowed; the take-off velocity is then built up
+over a longer stance.
 """
 
 from __future__ import annotations
@@ -43,8 +49,23 @@ def _interpolate(values: np.ndarray, times: np.ndarray) -> np.ndarray:
     return (1.0 - w) * values[low] + w * values[high]
 
 
-def time_scaled(clip: ReferenceTrajectory, scale: float) -> ReferenceTrajectory:
-    """``clip`` played ``scale`` times slower (``scale`` > 1) on the same control step.
+def source_times(num_frames: int, scale: float, keep: np.ndarray | None = None) -> np.ndarray:
+    """Fractional source frame of each output frame: intervals between source frames last
+    ``scale`` output frames, those touching a ``keep`` frame (flight) one."""
+    stretch = np.full(num_frames - 1, float(scale))
+    if keep is not None:
+        keep = np.asarray(keep, bool)
+        stretch[keep[:-1] | keep[1:]] = 1.0
+    out_at_source = np.concatenate([[0.0], np.cumsum(stretch)])  # output time of each source frame
+    count = int(round(out_at_source[-1])) + 1
+    times = np.interp(np.arange(count, dtype=float), out_at_source, np.arange(num_frames, dtype=float))
+    times[-1] = num_frames - 1
+    return times
+
+
+def time_scaled(clip: ReferenceTrajectory, scale: float, keep: np.ndarray | None = None) -> ReferenceTrajectory:
+    """``clip`` played ``scale`` times slower (``scale`` > 1) on the same control step, except
+    around the frames of ``keep`` (T,) (flights), which keep their speed.
 
     Joint angles, root position and the mocap keypoints interpolate linearly, the root
     orientation by slerp; the clip keeps its name and metadata (the stage reports the scale).
@@ -53,9 +74,7 @@ def time_scaled(clip: ReferenceTrajectory, scale: float) -> ReferenceTrajectory:
         raise ValueError(f"{clip.name}: time scale must be a positive number, got {scale}")
     if scale == 1.0:
         return clip
-    num_frames = scaled_frame_count(clip.num_frames, scale)
-    times = np.arange(num_frames) / scale  # in source frames
-    times[-1] = min(times[-1], clip.num_frames - 1)
+    times = source_times(clip.num_frames, scale, keep)
     qpos = _interpolate(clip.qpos, times)
     low = np.floor(times).astype(int).clip(0, clip.num_frames - 1)
     high = (low + 1).clip(max=clip.num_frames - 1)
