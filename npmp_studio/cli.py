@@ -258,6 +258,7 @@ def train(
     clip: tuple[str, ...] = (),
     mirror: bool | None = None,
     dagger: bool | None = None,
+    init_from: Path | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
 
@@ -277,6 +278,8 @@ def train(
         mirror: Also train on the mirrored rollouts (bc_mirrored/; default: the config's).
         dagger: Also train on a model's own runs labelled by the experts (dagger/, from
             ``npmp-studio dagger``; default: the config's).
+        init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
+            training it with DAgger data); --steps then counts the new run's steps.
     """
     import dataclasses
 
@@ -308,7 +311,7 @@ def train(
                                     (0 <= settings.model.alpha < 1, "--alpha must be in [0, 1)")) if not ok]
         if problems:
             raise ValueError("; ".join(problems))
-        meta = run_training(settings, dataset, run_dir)
+        meta = run_training(settings, dataset, run_dir, init_from=init_from)
     except (ValueError, FileNotFoundError) as error:
         print(f"npmp-studio train: {error}", file=sys.stderr)
         return 2

@@ -161,5 +161,17 @@ def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_d
     plain, both = load_bc(dataset, clips, 10), load_bc(dataset, clips, 10, dagger=True)
     assert len(both.proprio) > len(plain.proprio)
     assert data_hash(dataset, clips, "bc", dagger=True) != data_hash(dataset, clips, "bc")
-    train(config, dataset, tmp_path / "run", progress=False)
-    assert (tmp_path / "run" / "model.pt").is_file()
+    meta = train(config, dataset, tmp_path / "run", progress=False)
+    # Going on from a model: its weights are the start; another shape is refused.
+    from npmp_studio.model.train import load_model
+
+    first, _, _ = load_model(tmp_path / "run" / "model.pt")
+    zero = dataclasses.replace(config, steps=1, learning_rate=0.0)
+    again = train(zero, dataset, tmp_path / "again", progress=False, init_from=tmp_path / "run" / "model.pt")
+    assert again["init_from"]["steps"] == meta["steps"]
+    continued, _, _ = load_model(tmp_path / "again" / "model.pt")
+    for key, value in first.state_dict().items():
+        torch.testing.assert_close(continued.state_dict()[key], value)  # lr 0: one step changes nothing
+    with pytest.raises(ValueError, match="another shape"):
+        train(dataclasses.replace(zero, model=dataclasses.replace(TINY, latent_size=TINY.latent_size + 1)), dataset,
+              tmp_path / "other", progress=False, init_from=tmp_path / "run" / "model.pt")

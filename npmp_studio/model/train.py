@@ -67,8 +67,11 @@ def load_model(path: str | Path) -> tuple[NPMP, TrainConfig, dict]:
 
 
 def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, progress: bool = True,
-          log_every: int = 50) -> dict:
-    """Train (or resume) a run; returns the final ``meta`` (steps, losses, time, data hash)."""
+          log_every: int = 50, init_from: str | Path | None = None) -> dict:
+    """Train (or resume) a run; returns the final ``meta`` (steps, losses, time, data hash).
+
+    ``init_from``: a ``model.pt`` whose weights (and input normalisation) a new run starts
+    from, e.g. to go on training a shipped model on more data (DAgger); a resumed run ignores it."""
     run_dir, dataset_dir = Path(run_dir), Path(dataset_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_path, checkpoint_path = run_dir / "config.json", run_dir / "checkpoint.pt"
@@ -106,6 +109,14 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
         step, elapsed, history = int(state["step"]), float(state["elapsed_s"]), json.loads(state["history"])
         torch.set_rng_state(state["torch_rng"])
         rng.bit_generator.state = json.loads(state["numpy_rng"])
+    elif init_from is not None:
+        start, _, start_meta = load_model(init_from)
+        if start.sizes != model.sizes or start.config != model.config:
+            raise ValueError(f"{init_from}: a model of another shape ({start.config}, sizes {start.sizes}) "
+                             f"than this run's ({model.config}, sizes {model.sizes})")
+        model.load_state_dict(start.state_dict())
+        init_note = {"path": str(init_from), "steps": start_meta.get("steps"), "data_hash": start_meta.get("data_hash")}
+        (run_dir / "init_from.json").write_text(json.dumps(init_note, indent=1))
     config_path.write_text(json.dumps(json.loads(config.to_json()), indent=1))
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -117,7 +128,9 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
 
     def save() -> None:
         nonlocal meta
+        init_path = run_dir / "init_from.json"
         meta = {"steps": step, "train_time_s": round(elapsed, 1), "data_hash": digest, "clips": clips, "seed": config.seed,
+                **({"init_from": json.loads(init_path.read_text())} if init_path.is_file() else {}),
                 "hardware": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {device.type}",
                 "torch": torch.__version__, "final_loss": history[-1] if history else None}
         atomic_torch_save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "step": step, "elapsed_s": elapsed,
