@@ -23,6 +23,7 @@ def write_card(path: Path, config: dict, meta: dict, evaluation: dict) -> None:
         "data_hash": meta["data_hash"],
         "training_clips": meta["clips"],
         "steps": meta["steps"],
+        **({"init_from": meta["init_from"]} if "init_from" in meta else {}),  # steps above are the run's own
         "train_time_s": meta["train_time_s"],
         "hardware": meta["hardware"],
         "torch": meta["torch"],
