@@ -40,9 +40,10 @@ class OptimiseConfig:
     learning_rate: float = 0.1
     """60 Adam steps at 0.1 reach the action error of 150 at 0.05 (cmu_007_05: 1.09 -> 0.117 vs 0.113)."""
     prior_weight: float = 1e-3
-    relabel_rounds: int = 0
+    relabel_rounds: int = 20
     """Rounds of relabelling by the expert's feedback law after the fit (0: eq. 10 alone);
-    clips without an expert skip them."""
+    clips without an expert skip them. 20: on the 11 failed clips measured at both, 20 rounds
+    beat 8 on every one (+0.03 to +0.18 relative return), at ~2.5x the time (docs/RESULTS.md)."""
     relabel_iterations: int = 150
     """Adam steps per round (the labels grow each round; 60 underfit them)."""
 
