@@ -24,7 +24,7 @@ def session():
 def test_optimisation_lowers_the_action_error_and_keeps_the_physics(session):
     from npmp_studio.analysis.optimise import OptimiseConfig
 
-    result = session.optimise("cmu_007_08", OptimiseConfig(iterations=60))
+    result = session.optimise("cmu_007_08", OptimiseConfig(iterations=60, relabel_rounds=0))  # eq. 10 alone
     assert result["demonstration"] == "expert"
     assert result["after"]["action_error"] < 0.8 * result["before"]["action_error"]
     assert result["latents"].shape == result["initial_latents"].shape
