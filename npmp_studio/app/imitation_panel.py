@@ -157,7 +157,10 @@ class ImitationPanel:
         self.progress.value = 0.0
         self.progress.visible = self.cancel.visible = True
         self.cancel.disabled = False
-        self.comparison.content = f"Optimising the latents of {clip}… (about 5 s)"
+        self.comparison.content = (
+            f"Optimising the latents of {clip}… (eq. 10, then rounds of relabelling by the expert: "
+            "about a minute for a 4 s clip)"
+        )
 
     def show_progress(self, done: int, total: int) -> None:
         """Adam steps ``done`` of ``total``; the physics runs after the last one."""
