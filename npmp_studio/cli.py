@@ -75,6 +75,7 @@ def references(
     clip: tuple[str, ...] = (),
     workers: int = 1,
     time_scale: tuple[float, ...] = (1.0,),
+    floating_support: float | None = None,
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
     dynamics-aware optimisation, and the feed-forward nominal for the experts.
@@ -89,15 +90,25 @@ def references(
         time_scale: Slow-downs to try, in order, on a clip that misses the force or torque
             target at its own speed, e.g. ``1 1.2 1.4`` (1: off). A slowed clip is longer, so
             experts made on the unslowed reference no longer match it: use another --out.
+        floating_support: Metres: in an unsupported run too long to be a flight, take the lowest
+            foot as the support where its sole is within this of the floor (e.g. ``0.2``; off by
+            default). Changes those clips' references, so experts made before no longer match:
+            use another --out.
     """
     from npmp_studio.facade import build_references
+    from npmp_studio.references.contacts import ContactConfig
     from npmp_studio.references.stage import ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
         return 2
+    if floating_support is not None and not (0.0 < floating_support < 1.0):
+        print(f"npmp-studio references: --floating-support must be a height in metres in (0, 1), got {floating_support}",
+              file=sys.stderr)
+        return 2
     try:
-        config = ReferenceConfig(time_scales=time_scale)
+        config = ReferenceConfig(time_scales=time_scale,
+                                 contacts=ContactConfig(floating_support_m=floating_support))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)
         return 2

@@ -79,3 +79,12 @@ def test_bad_cli_arguments_fail_clearly():
     out = subprocess.run([sys.executable, "-m", "npmp_studio.cli", "import", "--no-such-flag"], capture_output=True, text=True)
     assert out.returncode != 0
     assert "no-such-flag" in (out.stdout + out.stderr)
+
+
+def test_references_refuses_bad_settings_before_any_work(tmp_path, capsys):
+    out = tmp_path / "refs.h5"
+    assert main(["references", "--floating-support", "2", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
+    assert "--floating-support must be a height in metres" in capsys.readouterr().err
+    assert main(["references", "--time-scale", "0.5", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
+    assert "--time-scale" in capsys.readouterr().err
+    assert not out.exists()

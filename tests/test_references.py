@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -233,3 +235,83 @@ def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_pa
     assert library.extras(name)["ctrl"].shape == (kept.num_frames, 56)
     assert kept.info.report.notes["references"]["time_scale"] == report["time_scale"]
     assert "tried 1: " in quality_markdown(reports)
+
+
+# --- diagnosis: why a reference misses the targets ----------------------------------------------
+
+
+def test_a_standing_pose_meets_the_targets_and_has_no_reason():
+    from npmp_studio.references.diagnosis import diagnose
+
+    body = load_humanoid()
+    qpos = _standing(20)
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    result = diagnose(body, "stand", "test", qpos, labels, DT)
+    assert result.meets_targets and result.reasons == [] and result.torque_frames_over == 0
+
+
+def test_a_body_held_up_without_contact_is_unsupported_and_one_lying_down_is_on_the_floor():
+    from npmp_studio.references.diagnosis import diagnose
+
+    body = load_humanoid()
+    no_contact = np.zeros((20, len(PARTS)), dtype=bool)
+    floating = _standing(20)
+    floating[:, 2] += 0.3  # held 30 cm up, still: all of its weight is residual
+    result = diagnose(body, "float", "test", floating, no_contact, DT)
+    assert result.force_shares["unsupported"] == pytest.approx(1.0)
+    assert result.residual_force_mean_n == pytest.approx(body.mass_kg * GRAVITY_M_S2, rel=0.02)
+    assert any("no labelled support" in reason for reason in result.reasons)
+
+    lying = _standing(20)
+    lying[:, 2] = 0.12  # pelvis 12 cm up, body rotated onto its back (root quaternion about y)
+    lying[:, 3:7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    result = diagnose(body, "lying", "test", lying, no_contact, DT)
+    assert result.force_shares["body_on_floor"] == pytest.approx(1.0)
+    assert any("other than feet and hands" in reason for reason in result.reasons)
+
+
+def test_a_torque_spike_is_named_with_its_joints_and_frame_count():
+    from npmp_studio.references.diagnosis import diagnose
+
+    body = load_humanoid()
+    qpos = _standing(20)
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    elbow = body.joint_qpos_adr[body.joint_index("rradiusrx")]
+    qpos[10, elbow] += 0.6  # one frame's jerk of the forearm: a huge acceleration there
+    result = diagnose(body, "jerk", "test", qpos, labels, DT)
+    assert not result.meets_targets and result.residual_force_mean_n <= 50
+    # The jerk needs torque along the arm's chain (shoulder, back) for the frames around it only.
+    assert 1 <= result.torque_frames_over <= 3 and result.torque_joints
+    assert result.reasons and result.reasons[0].startswith(f"torque: {result.torque_frames_over} of 18 frames")
+
+
+def test_the_diagnosis_cli_names_a_missing_library(tmp_path, capsys):
+    from npmp_studio.references.diagnosis import main
+
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing.h5")])
+    assert "missing.h5: no such references library" in capsys.readouterr().err
+
+
+def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_high_one():
+    from npmp_studio.references.contacts import ContactConfig, unsupported_phases
+    from npmp_studio.references.stage import ReferenceConfig, _cache_path
+
+    body = load_humanoid()
+    config = ContactConfig(floating_support_m=0.2)
+    for lift_m, supported in ((0.1, True), (0.5, False)):
+        qpos = _standing(40)
+        qpos[5:35, 2] += lift_m  # held up for 0.9 s: too long to be a flight
+        tracks = track_parts(body, qpos, DT)
+        plain = label_contacts(tracks, DT)
+        assert unsupported_phases(plain) == [(5, 35)]
+        labels = label_contacts(tracks, DT, config)
+        assert labels[:, 4:].sum() == 0  # hands untouched
+        assert (unsupported_phases(labels) == []) == supported
+        np.testing.assert_array_equal(labels[:5], plain[:5])
+    # Off by default, and the shipped stage's cache (named by the clip alone) stays its own.
+    assert ContactConfig().floating_support_m is None
+    floating = ReferenceConfig(contacts=config)
+    assert floating.digest() != ReferenceConfig().digest()
+    assert _cache_path(Path("w"), "clip", ReferenceConfig()) == Path("w/clip.npz")
+    assert _cache_path(Path("w"), "clip", floating) == Path(f"w/clip.{floating.digest()}.npz")

@@ -52,6 +52,12 @@ class ContactConfig:
     floor_window_s: float = 0.5
     """Half-width of the window whose lowest sole point is the local floor."""
     own_floor_tolerance_m: float = 0.05
+    floating_support_m: float | None = None
+    """Off (None) by default. Else: inside an unsupported run too long to be a flight, a frame
+    whose lowest foot sole is within this height of the floor takes that foot as the support
+    (its heel and toe parts within ``FOOT_FLAT_M`` of its lowest point), as in a dance that the
+    retarget left floating on raised toes, or a pivot on a sliding foot; the repair then puts
+    it on the floor. Higher feet (climbing, hanging) stay unsupported."""
 
 
 @dataclass(frozen=True)
@@ -187,6 +193,10 @@ def local_floor(height_m: np.ndarray, dt_s: float, config: ContactConfig) -> np.
     return np.where(own - overall[:, None] <= config.own_floor_tolerance_m, own, overall[:, None])
 
 
+FOOT_FLAT_M = 0.02
+"""A foot's heel and toe parts both carry it when within this of each other's height."""
+
+
 def label_contacts(tracks: PartTracks, dt_s: float, config: ContactConfig = ContactConfig()) -> np.ndarray:
     """(T, P) stance labels in ``PARTS`` order."""
     labels = np.zeros(tracks.height_m.shape, dtype=bool)
@@ -194,7 +204,26 @@ def label_contacts(tracks: PartTracks, dt_s: float, config: ContactConfig = Cont
     for j in range(len(PARTS)):
         stance = _hysteresis(relative[:, j], tracks.speed_m_s[:, j], config)
         labels[:, j] = _enforce_durations(stance, config)
+    if config.floating_support_m is not None:
+        labels = _floating_support(tracks, labels, config)
     return labels
+
+
+def _floating_support(tracks: PartTracks, labels: np.ndarray, config: ContactConfig) -> np.ndarray:
+    """Labels with the lowest foot taken as support in unsupported runs (``floating_support_m``)."""
+    labels = labels.copy()
+    added = np.zeros_like(labels)
+    for start, stop in unsupported_phases(labels):
+        for t in range(start, stop):
+            feet = tracks.height_m[t, :4]  # left heel, left toe, right heel, right toe
+            if feet.min() > config.floating_support_m:
+                continue
+            side = 0 if feet[:2].min() <= feet[2:].min() else 2
+            for j in (side, side + 1):
+                added[t, j] = feet[j] <= feet.min() + FOOT_FLAT_M
+    for j in range(4):
+        added[:, j] = _enforce_durations(added[:, j], config)
+    return labels | added
 
 
 MAX_FLIGHT_FRAMES = 20

@@ -76,6 +76,8 @@ class ReferenceConfig:
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
+        if settings["contacts"]["floating_support_m"] is None:
+            del settings["contacts"]["floating_support_m"]  # the same: off is the old labeller
         else:
             settings["time_scaling"] = "supported frames only"  # flights keep their speed (timescale.py)
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
@@ -214,9 +216,9 @@ def _load(path: Path, digest: str) -> ClipResult | None:
 
 
 def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
-    """``<clip>.npz`` for the clip at its own speed; a time-scaled result beside it, named by
-    its settings, so that it reuses the own-speed result and replaces nothing."""
-    if config.time_scales == (1.0,):
+    """``<clip>.npz`` for the shipped settings; any other result (time-scaled, other contact
+    settings) beside it, named by its settings, so that it replaces nothing."""
+    if config.digest() == ReferenceConfig().digest():
         return work_dir / f"{name}.npz"
     return work_dir / f"{name}.{config.digest()}.npz"
 
