@@ -8,11 +8,11 @@ dynamics and attributes:
 
 - the residual root force, summed over frames, to the kind of frame it falls on (the first that
   applies): a body part other than the feet and hands on the floor (knees, seat, back: only
-  feet and hands carry force in the stage); a labelled stance part too high to carry force
-  (steps, bars, uneven ground); no labelled support and no ballistic flight (hanging, climbing,
-  clip edges airborne); within a frame of a take-off or landing (impulses the frame rate cannot
-  resolve); else stance (the contacts cannot supply it: turns and pushes beyond the friction
-  cones);
+  feet and hands carry force in the stage); no labelled support and no ballistic flight
+  (hanging, climbing, clip edges airborne); labelled stance too high to carry force for 3
+  frames or more (steps, bars, uneven ground); within a frame of a take-off or landing (impulses
+  the frame rate cannot resolve); else stance (the contacts cannot supply it: turns and pushes beyond the
+  friction cones);
 - torque over 120% to its joints and frames (and whether they sit at a contact switch).
 
 ``python -m npmp_studio.references.diagnosis [LIBRARY] [--json OUT]`` prints the table.
@@ -33,7 +33,7 @@ import numpy as np
 
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.humanoid import Humanoid, load_humanoid
-from npmp_studio.references.contacts import PART_BODIES, flight_phases, unsupported_phases
+from npmp_studio.references.contacts import PART_BODIES, _runs, track_parts, unsupported_phases
 from npmp_studio.references.dynamics import CONTACT_SLACK_M, inverse_dynamics
 from npmp_studio.references.quality import FORCE_TARGET_N, TORQUE_RATIO_TARGET
 
@@ -44,8 +44,8 @@ REASON_SHARE = 0.2
 
 FORCE_REASONS = {
     "body_on_floor": "body parts other than feet and hands on the floor (knees, seat, back), which carry no force in the stage",
-    "stance_off_floor": "labelled stance above the floor (steps, bars, uneven ground): the flat floor cannot hold it",
     "unsupported": "no labelled support and no ballistic flight (hanging, climbing, airborne at the clip's edge)",
+    "stance_off_floor": "labelled stance above the floor (steps, bars, uneven ground): the flat floor cannot hold it",
     "contact_switch": "impulses at take-off and landing (within a frame of a contact change)",
     "stance": "in stance: the labelled contacts cannot supply it within their friction cones (fast turns, pushes)",
 }
@@ -103,13 +103,20 @@ def bodies_on_floor(body: Humanoid, qpos: np.ndarray) -> np.ndarray:
     return lying
 
 
-def _stance_off_floor(body: Humanoid, qpos: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """(T,) True where every labelled stance part's lowest point is above ``CONTACT_SLACK_M``."""
-    from npmp_studio.references.contacts import track_parts
+OFF_FLOOR_MIN_FRAMES = 3
+"""Stance held off the floor this long is a step or a bar; shorter, it is a landing's frame."""
 
+
+def _stance_off_floor(body: Humanoid, qpos: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(T,) True in runs of at least ``OFF_FLOOR_MIN_FRAMES`` where every labelled stance part's
+    lowest point is above ``CONTACT_SLACK_M`` (so no contact force can act)."""
     heights = track_parts(body, qpos, 1.0).height_m  # dt only scales speeds, unused here
     stance_heights = np.where(labels, heights, np.inf)
-    return labels.any(axis=1) & (stance_heights.min(axis=1) > CONTACT_SLACK_M)
+    off = labels.any(axis=1) & (stance_heights.min(axis=1) > CONTACT_SLACK_M)
+    long_runs = np.zeros_like(off)
+    for start, stop, value in _runs(off):
+        long_runs[start:stop] = value and stop - start >= OFF_FLOOR_MIN_FRAMES
+    return long_runs
 
 
 def _near_switch(labels: np.ndarray) -> np.ndarray:
@@ -129,8 +136,8 @@ def frame_kinds(body: Humanoid, qpos: np.ndarray, labels: np.ndarray) -> np.ndar
         unsupported[start:stop] = True
     masks = {
         "body_on_floor": bodies_on_floor(body, qpos),
-        "stance_off_floor": _stance_off_floor(body, qpos, labels),
         "unsupported": unsupported,
+        "stance_off_floor": _stance_off_floor(body, qpos, labels),
         "contact_switch": _near_switch(labels),
     }
     kinds = np.full(len(labels), "stance", dtype=object)
