@@ -124,7 +124,9 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     assert record["selection"]["kept"] == selection["chosen"]
     from npmp_studio.experts.quality import quality_markdown
 
-    assert "body positions" in quality_markdown([record])  # the table says which settings were kept
+    table = quality_markdown([record])
+    assert "body positions" in table  # the table says which settings were kept
+    assert f"All 1 experts by category (noise 0.05 / 0.1): {record['category']} 1 (whole clip " in table
     assert record["mpc_settings"]["root_horizontal"] == (tiny if selection["chosen"] == "main" else other).root_horizontal
     # What the later stages read is the kept run: the expert, the shipped nominal, the record.
     with np.load(kept_dir / "deepmimic_jog.npz") as kept, np.load(nominal / "deepmimic_jog.npz") as shipped:

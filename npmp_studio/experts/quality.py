@@ -47,7 +47,23 @@ def quality_markdown(records: list[dict]) -> str:
         f"- Mean fall rate, expert vs open loop: noise 0.05 {mean_fall('noise', '0.05'):.0%} vs {mean_fall('open_loop', '0.05'):.0%}; "
         f"noise 0.1 {mean_fall('noise', '0.1'):.0%} vs {mean_fall('open_loop', '0.1'):.0%}.",
     ]
+    summary.append(category_summary(records))
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
+
+
+def category_summary(records: list[dict]) -> str:
+    """One line: per category, experts that track the whole clip, and those that never fall in
+    the 20 rollouts at noise 0.05 / 0.1, with the mean fall rates."""
+    categories = sorted({r["category"] for r in records})
+    parts = []
+    for category in categories:
+        chosen = [r for r in records if r["category"] == category]
+        whole = sum(r["normalized_length"] >= 1.0 for r in chosen)
+        robust = [sum(r["normalized_length"] >= 1.0 and r["noise"][level]["fall_rate"] == 0.0 for r in chosen) for level in ("0.05", "0.1")]
+        falls = [sum(r["noise"][level]["fall_rate"] for r in chosen) / len(chosen) for level in ("0.05", "0.1")]
+        parts.append(f"{category} {len(chosen)} (whole clip {whole}, never falls {robust[0]} / {robust[1]}, "
+                     f"mean falls {falls[0]:.0%} / {falls[1]:.0%})")
+    return f"- All {len(records)} experts by category (noise 0.05 / 0.1): " + "; ".join(parts) + "."
 
 
 def main(argv: list[str] | None = None) -> int:
