@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from npmp_studio.app.contact_plot import LANE_HEIGHT, NO_LABELS, contact_lanes, contact_summary
+from npmp_studio.app.contact_plot import LANE_HEIGHT, NO_LABELS, contact_lanes, contact_summary, physics_summary
 from npmp_studio.app.viewer import StudioApp
 from npmp_studio.facade import DEFAULT_REFERENCES, Studio
 
@@ -24,6 +24,9 @@ def test_lanes_raise_each_part_while_in_stance_and_count_flights():
     assert "Flight phases: 1 (0.06 s)" in contact_summary(labels, 0.03)
     with pytest.raises(ValueError, match=r"shape \(T, 6\)"):
         contact_lanes(np.zeros((10, 4), bool), 0.03)
+    assert physics_summary("x", None) == ""
+    torque_only = physics_summary("x", {"after": {"residual_force_mean_n": 12.0, "max_torque_ratio": 1.3}})
+    assert "misses the torque target;" in torque_only and "12 N mean" in torque_only
 
 
 @pytest.mark.skipif(not DEFAULT_REFERENCES.is_file(), reason="no references library")
@@ -37,6 +40,13 @@ def test_the_app_shows_the_picked_clips_labels(library_path):
         lanes = session.contact_timeline.plot.data
         np.testing.assert_allclose(lanes[1], np.where(labels[:, 0], LANE_HEIGHT, 0.0))
         assert session.contact_timeline.plot.visible and "Stance share" in session.contact_timeline.summary.content
+        # The stage's verdict on the clip, from its stored report (amc_walk_1 meets both targets).
+        report = studio.library.info("amc_walk_1").report.notes["references"]
+        assert physics_summary("amc_walk_1", report) in session.contact_timeline.summary.content
+        assert "meets both physics targets" in session.contact_timeline.summary.content
+        session.pick("deepmimic_backflip", play=False)  # misses both: the summary says how to ask why
+        assert "misses the force and torque targets" in session.contact_timeline.summary.content
+        assert "references.diagnosis --clip deepmimic_backflip" in session.contact_timeline.summary.content
     finally:
         app.stop()
     plain = StudioApp(Studio(library_path), port=free_port()).start()  # no references stage: no labels

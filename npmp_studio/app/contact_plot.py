@@ -1,10 +1,12 @@
 """The picked clip's contact labels as a stance/flight timeline (the references stage's labels:
-heels, toes and hands per frame), one lane per part, with flight phases counted.
+heels, toes and hands per frame), one lane per part, with flight phases counted, and the
+stage's verdict on the clip's physics (residual force, torque) with the command that says why.
 
 Usage::
 
     timeline = ContactTimeline(client.gui)
     timeline.show(labels, dt_s=0.03)      # (T, 6) bool, or None when the library has none
+    timeline.show(labels, 0.03, physics_summary(name, clip.info.report.notes.get("references")))
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 import viser
 
 from npmp_studio.references.contacts import PARTS, flight_phases
+from npmp_studio.references.quality import FORCE_TARGET_N, TORQUE_RATIO_TARGET
 
 LANE_HEIGHT = 0.8
 """A part's lane rises by this much while it is in stance (lanes are one unit apart)."""
@@ -37,6 +40,20 @@ def contact_summary(labels: np.ndarray, dt_s: float) -> str:
     return f"Stance share: {stance}. Flight phases: {len(flights)} ({flight_s:.2f} s)."
 
 
+def physics_summary(name: str, references_report: dict | None) -> str:
+    """The references stage's verdict on a clip (its stored report), and how to ask why."""
+    if not references_report or "after" not in references_report:
+        return ""
+    after = references_report["after"]
+    force, torque = after["residual_force_mean_n"], after["max_torque_ratio"]
+    missed = [label for label, ok in (("force", force <= FORCE_TARGET_N), ("torque", torque <= TORQUE_RATIO_TARGET)) if not ok]
+    verdict = "meets both physics targets" if not missed else (
+        f"misses the {' and '.join(missed)} target{'s' if len(missed) > 1 else ''}; why: "
+        f"`python -m npmp_studio.references.diagnosis --clip {name}`")
+    return (f"Physics: residual root force {force:.0f} N mean (target <= {FORCE_TARGET_N:.0f}), max joint torque "
+            f"{torque:.2f}x its limit (target <= {TORQUE_RATIO_TARGET}): {verdict}.")
+
+
 class ContactTimeline:
     def __init__(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Contacts (stance / flight)", expand_by_default=False):
@@ -51,11 +68,12 @@ class ContactTimeline:
                 visible=False,
             )
 
-    def show(self, labels: np.ndarray | None, dt_s: float) -> None:
+    def show(self, labels: np.ndarray | None, dt_s: float, physics: str = "") -> None:
+        """``physics``: :func:`physics_summary` of the clip, shown under the stance shares."""
         if labels is None:
             self.summary.content = NO_LABELS
             self.plot.visible = False
             return
         self.plot.data = contact_lanes(labels, dt_s)
-        self.summary.content = contact_summary(labels, dt_s)
+        self.summary.content = contact_summary(labels, dt_s) + (f"\n\n{physics}" if physics else "")
         self.plot.visible = True

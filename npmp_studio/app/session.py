@@ -27,7 +27,7 @@ import viser
 
 from npmp_studio.app.camera import FollowCamera
 from npmp_studio.app.clip_browser import ClipBrowser
-from npmp_studio.app.contact_plot import ContactTimeline
+from npmp_studio.app.contact_plot import ContactTimeline, physics_summary
 from npmp_studio.app.drive_panel import DrivePanel
 from npmp_studio.analysis.optimise import OptimisationCancelled
 from npmp_studio.app.imitation_panel import ImitationPanel
@@ -175,7 +175,9 @@ class ViewerSession:
             self.reference = reference
             self.browser.show(reference)
             labels = self._contacts(name) if self._contacts is not None and imported is None else None
-            self.contact_timeline.show(labels, reference.dt_s)
+            notes = getattr(reference.info.report, "notes", None) or {}
+            physics = physics_summary(name, notes.get("references")) if labels is not None else ""
+            self.contact_timeline.show(labels, reference.dt_s, physics)
             self._generation += 1
             generation = self._generation
             if self._model is None:
