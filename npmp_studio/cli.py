@@ -76,6 +76,7 @@ def references(
     workers: int = 1,
     time_scale: tuple[float, ...] = (1.0,),
     floating_support: float | None = None,
+    retry: bool = True,
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
     dynamics-aware optimisation, and the feed-forward nominal for the experts.
@@ -94,10 +95,13 @@ def references(
             foot as the support where its sole is within this of the floor (e.g. ``0.2``; off by
             default). Changes those clips' references, so experts made before no longer match:
             use another --out.
+        retry: On a clip that misses the force or torque target, optimise again with flights
+            held ballistic inside the fit and a wider damping range, and keep that if it meets
+            both targets (``--no-retry``: the first optimisation only).
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import ContactConfig
-    from npmp_studio.references.stage import ReferenceConfig
+    from npmp_studio.references.stage import RETRY_OPTIMISE, ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
@@ -107,7 +111,7 @@ def references(
               file=sys.stderr)
         return 2
     try:
-        config = ReferenceConfig(time_scales=time_scale,
+        config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
                                  contacts=ContactConfig(floating_support_m=floating_support))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)

@@ -82,9 +82,14 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
 
     config = ExpertConfig(mpc=ILQRConfig(horizon=2, iterations_per_step=1), rollouts=2, max_steps=4, candidates=())
     work = tmp_path / "work"
+    # A summary already there (the shipped one, made elsewhere): its clips' records stay, but
+    # not one of a clip the library no longer has.
+    shipped_walk = {"clip": "deepmimic_walk", "category": "walk", "normalized_length": 1.0}
+    (tmp_path / "experts.json").write_text(json.dumps([{"clip": "gone_clip"}, shipped_walk]))
     records = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                             names=["deepmimic_jog"], config=config, progress=False)
-    [record] = records
+    [record, kept] = records
+    assert kept == shipped_walk
     assert record["clip"] == "deepmimic_jog" and record["category"] == "run"
     assert 0.0 <= record["normalized_length"] <= 1.0
     assert set(record["noise"]) == set(record["open_loop"]) == {"0.05", "0.1"}
@@ -92,9 +97,32 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     with np.load(tmp_path / "nominal" / "deepmimic_jog.npz") as nominal:
         assert nominal["controls"].dtype == np.float16 and nominal["states"].shape[0] == nominal["controls"].shape[0] + 1
     cached = (work / "deepmimic_jog.npz").stat().st_mtime_ns
+    fitted = (work / "feedback" / "deepmimic_jog.npz").stat().st_mtime_ns
     build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
+    # The clip's reference changes (e.g. the references stage re-optimised it): its cached
+    # expert is stale, MPC and feedback both, though the settings are the same.
+    import dataclasses
+
+    from npmp_studio.clips.library import ClipLibrary, write_library
+
+    shipped = ClipLibrary(DEFAULT_REFERENCES)
+    clip = shipped.load("deepmimic_jog")
+    moved = clip.qpos.copy()
+    moved[:, 7:] += 0.01
+    changed = tmp_path / "changed.h5"
+    write_library(changed, [dataclasses.replace(clip, qpos=moved)], append=False,
+                  extras={"deepmimic_jog": shipped.extras("deepmimic_jog")})
+    # The summary made on the old reference: without its clip in this work folder, the record
+    # is stale and is dropped, with a warning.
+    with pytest.warns(UserWarning, match="deepmimic_jog tracks a reference"):
+        assert build_experts(changed, tmp_path / "experts.json", tmp_path / "nominal", work_dir=tmp_path / "empty",
+                             names=[], config=config, progress=False) == []
+    build_experts(changed, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                  names=["deepmimic_jog"], config=config, progress=False)
+    assert (work / "deepmimic_jog.npz").stat().st_mtime_ns != cached
+    assert (work / "feedback" / "deepmimic_jog.npz").stat().st_mtime_ns != fitted
 
 
 def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(tmp_path):

@@ -113,6 +113,60 @@ def test_optimised_run_has_lower_residual_than_its_input(shipped):
     assert np.all(np.abs(result.ctrl) <= 1.0)
 
 
+def test_the_contact_fit_keeps_joints_inside_their_limits_when_some_forces_can():
+    """Two friction-cone edges lift the body equally; one of them loads a joint far past its
+    limit, the other not at all. A root-only fit may take either; the stage's fit must take
+    (almost only) the harmless one, and it never supports the root worse than it needs to."""
+    from npmp_studio.references.dynamics import ROOT_UNIT_N, TORQUE_EXCESS_UNIT, _fit_contact_forces
+
+    nv = 8
+    basis = np.zeros((nv, 2))
+    basis[2] = 1.0  # both push the root up
+    basis[6, 0] = 50.0  # edge 0 twists joint 0 by 50 N m per N
+    needed = np.zeros(nv)
+    needed[2] = 100.0  # 100 N of weight to carry
+    limits = np.full(nv, np.inf)
+    limits[6:] = 10.0
+    weights = _fit_contact_forces(basis, needed, limits)
+    assert np.all(weights >= 0.0)
+    assert weights.sum() == pytest.approx(100.0, abs=0.5)  # the root is carried
+    torque = needed[6:] - basis[6:] @ weights
+    assert np.abs(torque).max() <= 10.0 * (1 + TORQUE_EXCESS_UNIT)  # joint 0 within its limit
+    # A case no force can help (the joint's torque does not depend on the contacts): the fit
+    # is the root-only one, and the excess stays for the measurement to report.
+    needed[7] = 30.0
+    weights = _fit_contact_forces(basis, needed, limits)
+    assert abs((needed - basis @ weights)[7]) == pytest.approx(30.0)
+    assert np.linalg.norm((needed - basis @ weights)[:6]) < ROOT_UNIT_N
+
+
+def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
+    from npmp_studio.references.stage import ReferenceConfig, build_references, target_miss
+
+    work = tmp_path / "work"
+    names = ["deepmimic_run", "deepmimic_walk"]  # the run misses after the first optimisation, the walk does not
+    plain = build_references(shipped.library_path, tmp_path / "plain.h5", work_dir=work, names=names,
+                             config=ReferenceConfig(retry_optimise=()), progress=False)
+    assert target_miss(plain["deepmimic_run"]) > 1.0 and target_miss(plain["deepmimic_walk"]) <= 1.0
+    stamp = (work / "deepmimic_run.npz").stat().st_mtime_ns
+    config = ReferenceConfig()  # retries on
+    assert config.digest() != ReferenceConfig(retry_optimise=()).digest()
+    retried = build_references(shipped.library_path, tmp_path / "retry.h5", work_dir=work, names=names,
+                               config=config, progress=False)
+    # The plain result is the first try (reused from its cache, which is left as it was).
+    assert (work / "deepmimic_run.npz").stat().st_mtime_ns == stamp
+    assert retried["deepmimic_walk"] == {**plain["deepmimic_walk"], "optimiser_try": 0}  # met the targets: no retry
+    run = retried["deepmimic_run"]
+    tries = run["optimiser_tries"]
+    assert [t["optimiser_try"] for t in tries] == [0, 1]
+    assert tries[0]["max_torque_ratio"] == plain["deepmimic_run"]["after"]["max_torque_ratio"]
+    retry_meets = max(tries[1]["residual_force_mean_n"] / 50.0, tries[1]["max_torque_ratio"] / 1.2) <= 1.0
+    assert run["optimiser_try"] == (1 if retry_meets else 0)
+    assert run["after"]["max_torque_ratio"] == tries[run["optimiser_try"]]["max_torque_ratio"]
+    # Flights are ballistic whichever try is kept (make_ballistic runs after every optimisation).
+    assert run["after"]["flight_com_acceleration_error_m_s2"] < 1e-6
+
+
 def test_feedforward_holds_a_standing_pose_with_its_torques():
     body = load_humanoid()
     qpos = _standing()
@@ -135,17 +189,19 @@ def test_feedforward_holds_a_standing_pose_with_its_torques():
 
 def test_stage_is_deterministic_and_resumes(shipped, tmp_path):
     from npmp_studio.clips.library import ClipLibrary
-    from npmp_studio.references.stage import build_references
+    from npmp_studio.references.stage import ReferenceConfig, build_references
 
     names = ["deepmimic_jog", "deepmimic_walk"]
     work = tmp_path / "work"
-    first = build_references(shipped.library_path, tmp_path / "a.h5", work_dir=work, names=names[:1], progress=False)
+    plain = ReferenceConfig(retry_optimise=())  # retries: the test below
+    first = build_references(shipped.library_path, tmp_path / "a.h5", work_dir=work, names=names[:1], config=plain, progress=False)
     cached = (work / "deepmimic_jog.npz").stat().st_mtime_ns
     # "Killed" after one clip: the next run reuses it and does the other.
-    second = build_references(shipped.library_path, tmp_path / "b.h5", work_dir=work, names=names, progress=False)
+    second = build_references(shipped.library_path, tmp_path / "b.h5", work_dir=work, names=names, config=plain, progress=False)
     assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
     assert second["deepmimic_jog"] == first["deepmimic_jog"]
-    fresh = build_references(shipped.library_path, tmp_path / "c.h5", work_dir=tmp_path / "fresh", names=names, progress=False)
+    fresh = build_references(shipped.library_path, tmp_path / "c.h5", work_dir=tmp_path / "fresh", names=names,
+                             config=plain, progress=False)
     assert fresh == second
     a, c = ClipLibrary(tmp_path / "b.h5"), ClipLibrary(tmp_path / "c.h5")
     for name in names:
@@ -204,12 +260,14 @@ def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_pa
 
     with pytest.raises(ValueError, match="time_scales"):
         ReferenceConfig(time_scales=(0.5,))
-    assert ReferenceConfig(time_scales=(1,)).digest() == ReferenceConfig().digest()  # old caches stay valid
-    config = ReferenceConfig(time_scales=(1.0, 1.2))
-    assert config.digest() != ReferenceConfig().digest()
+    plain = ReferenceConfig(retry_optimise=())  # the retries have their own test
+    assert ReferenceConfig(time_scales=(1,), retry_optimise=()).digest() == plain.digest()  # old caches stay valid
+    config = ReferenceConfig(time_scales=(1.0, 1.2), retry_optimise=())
+    assert config.digest() != plain.digest()
     name = "deepmimic_punch"  # misses the torque target at its own speed
     work = tmp_path / "work"
-    own = build_references(shipped.library_path, tmp_path / "own.h5", work_dir=work, names=[name], progress=False)[name]
+    own = build_references(shipped.library_path, tmp_path / "own.h5", work_dir=work, names=[name], config=plain,
+                           progress=False)[name]
     own_cache = work / f"{name}.npz"
     stamp = own_cache.stat().st_mtime_ns
     reports = build_references(shipped.library_path, tmp_path / "slow.h5", work_dir=work,
@@ -218,7 +276,8 @@ def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_pa
     # The own-speed result was reused as the first try, and is still there for the plain stage.
     assert own_cache.stat().st_mtime_ns == stamp and (work / f"{name}.{config.digest()}.npz").is_file()
     assert report["time_scale_tries"][0]["max_torque_ratio"] == own["after"]["max_torque_ratio"]
-    assert build_references(shipped.library_path, tmp_path / "own2.h5", work_dir=work, names=[name], progress=False)[name] == own
+    assert build_references(shipped.library_path, tmp_path / "own2.h5", work_dir=work, names=[name], config=plain,
+                            progress=False)[name] == own
     tries = report["time_scale_tries"]
     assert [t["time_scale"] for t in tries] == [1.0, 1.2]  # own speed missed, so 1.2 was tried
     misses = [max(t["residual_force_mean_n"] / 50.0, t["max_torque_ratio"] / 1.2) for t in tries]
@@ -295,7 +354,7 @@ def test_the_diagnosis_cli_names_a_missing_library(tmp_path, capsys):
 
 def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_high_one():
     from npmp_studio.references.contacts import ContactConfig, unsupported_phases
-    from npmp_studio.references.stage import ReferenceConfig, _cache_path
+    from npmp_studio.references.stage import ReferenceConfig, _cache_path, own_speed_config
 
     body = load_humanoid()
     config = ContactConfig(floating_support_m=0.2)
@@ -313,5 +372,6 @@ def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_hig
     assert ContactConfig().floating_support_m is None
     floating = ReferenceConfig(contacts=config)
     assert floating.digest() != ReferenceConfig().digest()
-    assert _cache_path(Path("w"), "clip", ReferenceConfig()) == Path("w/clip.npz")
+    assert _cache_path(Path("w"), "clip", own_speed_config(ReferenceConfig())) == Path("w/clip.npz")
+    assert _cache_path(Path("w"), "clip", ReferenceConfig()) == Path(f"w/clip.{ReferenceConfig().digest()}.npz")
     assert _cache_path(Path("w"), "clip", floating) == Path(f"w/clip.{floating.digest()}.npz")

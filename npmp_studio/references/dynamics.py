@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from scipy.optimize import nnls
+from scipy.optimize import minimize, nnls
 
 from npmp_studio.clips.features import finite_difference_qvel
 from npmp_studio.humanoid import Humanoid
@@ -30,7 +30,7 @@ TORQUE_EXCESS_UNIT = 0.03
 """The contact-force fit minimises (root residual / 20 N)^2 plus (torque beyond a joint's limit
 / 3% of that limit)^2: it supports the root, and among the forces that do so about equally well
 it takes those that keep every joint within its actuator's range (as the optimiser does)."""
-FIT_PASSES = 4
+FIT_ITERATIONS = 500
 
 
 @dataclass(frozen=True)
@@ -101,26 +101,29 @@ _EDGES = _pyramid(np.array([0.0, 0.0, 1.0]))
 def _fit_contact_forces(basis: np.ndarray, needed: np.ndarray, dof_limits: np.ndarray) -> np.ndarray:
     """Edge magnitudes >= 0: root supported, joint torques kept inside their limits.
 
-    Active set on the torque limits: rows for the joints over their limit are added (asking
-    their torque to come down to the limit) and the fit repeated, a few passes.
+    Minimises (root residual / ``ROOT_UNIT_N``)^2 plus, per joint, (torque beyond its limit /
+    ``TORQUE_EXCESS_UNIT`` of that limit)^2 over non-negative edge magnitudes: a convex
+    problem (a squared hinge of an affine map), solved by L-BFGS-B from the root-only
+    non-negative least-squares fit. Joints within their limits cost nothing, so the fit is
+    free to use whatever forces keep every joint inside its range.
     """
     rows, target = basis[:6] / ROOT_UNIT_N, needed[:6] / ROOT_UNIT_N
-    active = np.zeros(len(needed) - 6, dtype=bool)
-    weights, _ = nnls(rows, target, maxiter=4000)
-    for _ in range(FIT_PASSES):
-        torque = needed[6:] - basis[6:] @ weights
-        over = np.abs(torque) > dof_limits[6:]
-        if not np.any(over & ~active):
-            break
-        active |= over
-        index = np.flatnonzero(active)
-        scale = 1.0 / (TORQUE_EXCESS_UNIT * dof_limits[6:][index])
-        bound = np.sign(torque[index]) * dof_limits[6:][index]
-        # torque = needed - basis w  ->  want  basis w ~= needed - bound  on active joints
-        stacked = np.concatenate([rows, scale[:, None] * basis[6:][index]])
-        goal = np.concatenate([target, scale * (needed[6:][index] - bound)])
-        weights, _ = nnls(stacked, goal, maxiter=4000)
-    return weights
+    start, _ = nnls(rows, target, maxiter=4000)
+    joint_basis, joint_needed = basis[6:], needed[6:]
+    scale = 1.0 / (TORQUE_EXCESS_UNIT * dof_limits[6:])
+
+    def cost(weights):
+        root = rows @ weights - target
+        torque = joint_needed - joint_basis @ weights
+        excess = np.maximum(np.abs(torque) - dof_limits[6:], 0.0) * scale
+        gradient = 2 * rows.T @ root - 2 * joint_basis.T @ (excess * scale * np.sign(torque))
+        return float(root @ root + excess @ excess), gradient
+
+    if cost(start)[0] == float(np.sum((rows @ start - target) ** 2)):
+        return start  # every joint already within its limit
+    result = minimize(cost, start, jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * len(start),
+                      options={"maxiter": FIT_ITERATIONS, "ftol": 1e-12, "gtol": 1e-9})
+    return np.maximum(result.x, 0.0)
 
 
 def inverse_dynamics(

@@ -5,7 +5,8 @@ updates, ``(T, nv)``) and the contact forces ``lambda_t >= 0`` (friction-pyramid
 at the sole points of the parts labelled in stance). Its residuals, each scaled by the size that
 counts as "one unit of wrong":
 
-- root: the root rows of the inverse dynamics minus what the contact forces supply (``root_n``),
+- root: the root rows of the inverse dynamics minus what the contact forces supply (``root_n``;
+  ``flight_root_n`` on frames without stance),
 - torque: how far each joint's torque exceeds ``torque_limit_fraction`` of its actuator's limit,
 - contact: stance sole points on the floor at their stance-run place (``contact_m``),
 - keypoints: the body's keypoints against the input reference (``keypoint_m``),
@@ -39,6 +40,10 @@ class OptimiseConfig:
     iterations: int = 60
     root_n: float = 20.0
     """A residual root force of this many N (or N m) counts as one unit."""
+    flight_root_n: float | None = None
+    """The root unit on frames with no stance contact (None: ``root_n``). Small makes flights
+    ballistic inside the fit, so that ``make_ballistic`` afterwards has (almost) nothing left
+    to shift; a large shift there puts an impulse on the landing frame."""
     torque_limit_fraction: float = 1.0
     torque_excess: float = 0.01
     """Torque beyond the limit by this fraction of the limit counts as one unit."""
@@ -50,6 +55,9 @@ class OptimiseConfig:
     force_regularisation: float = 1e-3
     """Per N of contact force: keeps the fit from pushing with opposing forces."""
     damping: float = 1e-3
+    max_damping: float = 1e4
+    """The optimiser stops when no step with damping up to this lowers the cost (larger:
+    it takes ever shorter steps before it gives up)."""
 
 
 @functools.lru_cache(maxsize=2)
@@ -152,11 +160,12 @@ class _Problem:
                     }
                 # Root wrench rows.
                 supplied = basis @ lam
-                root = (needed[:6] - supplied[:6]) / config.root_n
+                root_n = config.root_n if self.stance_points[t] or config.flight_root_n is None else config.flight_root_n
+                root = (needed[:6] - supplied[:6]) / root_n
                 residual.append(root)
                 add_block(6,
-                          [(f, m[:6] / config.root_n) for f, m in by_frame.items()] if with_jacobian else [],
-                          self.force_offsets[t], -basis[:6] / config.root_n if with_jacobian else None)
+                          [(f, m[:6] / root_n) for f, m in by_frame.items()] if with_jacobian else [],
+                          self.force_offsets[t], -basis[:6] / root_n if with_jacobian else None)
                 # Torque-limit rows (hinge, active where violated).
                 torque = needed[6:] - supplied[6:]
                 bound = config.torque_limit_fraction * self.limits
@@ -259,7 +268,7 @@ def optimise(
     for _ in range(config.iterations):
         # Levenberg-Marquardt: raise the damping until a step lowers the cost.
         accepted = False
-        while not accepted and damping <= 1e4:
+        while not accepted and damping <= config.max_damping:
             step = -spsolve((hessian + damping * sparse.identity(hessian.shape[0])).tocsc(), gradient)
             trial = current.copy()
             for t in range(T):

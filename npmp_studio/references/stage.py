@@ -50,6 +50,12 @@ from npmp_studio.references.repair import (
 from npmp_studio.references.timescale import time_scaled
 
 
+RETRY_OPTIMISE = (OptimiseConfig(flight_root_n=2.0, max_damping=1e10, iterations=100),)
+"""Tried, from the repaired reference again, on a clip the first optimisation leaves missing
+the force or torque target: flights held ballistic inside the fit, so that no landing
+impulse is added after it, and a wider damping range, so that the fit does not stop at the
+first step it cannot take (docs/RESULTS.md, "Retried optimisation")."""
+
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
 the mocap is rejected, and the repaired one kept."""
@@ -60,6 +66,9 @@ class ReferenceConfig:
     contacts: ContactConfig = ContactConfig()
     repair: RepairConfig = RepairConfig()
     optimise: OptimiseConfig = OptimiseConfig()
+    retry_optimise: tuple[OptimiseConfig, ...] = RETRY_OPTIMISE
+    """Optimiser settings tried in turn while a clip misses the force or torque target; the
+    first that meets both is kept, else the first optimisation's (``()``: no retries)."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -76,6 +85,8 @@ class ReferenceConfig:
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
+        if not settings["retry_optimise"]:
+            del settings["retry_optimise"]
         if settings["contacts"]["floating_support_m"] is None:
             del settings["contacts"]["floating_support_m"]  # the same: off is the old labeller
         else:
@@ -118,16 +129,18 @@ def flight_mask(labels: np.ndarray) -> np.ndarray:
 
 
 def own_speed_config(config: ReferenceConfig) -> ReferenceConfig:
-    """``config`` without time scaling: what the stage computes for a clip at its own speed."""
-    return dataclasses.replace(config, time_scales=(1.0,))
+    """``config`` without time scaling or retries: what the plain stage computes for a clip
+    (its own speed, the first optimisation), which both options start from."""
+    return dataclasses.replace(config, time_scales=(1.0,), retry_optimise=())
 
 
 def process_clip(
     clip: ReferenceTrajectory, config: ReferenceConfig = ReferenceConfig(), *, own_speed: ClipResult | None = None
 ) -> ClipResult:
     """Everything the stage does to one clip: at its own speed, then, while it misses the force
-    or torque target, at each slower ``config.time_scales`` in turn. ``own_speed``: the result
-    already computed at scale 1 under ``own_speed_config(config)`` (reused, not recomputed)."""
+    or torque target, with each of ``config.retry_optimise`` and at each slower
+    ``config.time_scales`` in turn. ``own_speed``: the result already computed under
+    ``own_speed_config(config)`` (reused as the first try, not recomputed)."""
     body = load_humanoid()
     labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
     before = _measure(body, clip.qpos, labels, clip.dt_s)
@@ -135,10 +148,8 @@ def process_clip(
     best: ClipResult | None = None
     tries = []
     for scale in config.time_scales:
-        if scale == 1.0 and own_speed is not None:
-            result = own_speed
-        else:
-            result = _process_at_speed(body, time_scaled(clip, scale, flights), config)
+        result = _best_at_speed(body, time_scaled(clip, scale, flights), config,
+                                first=own_speed if scale == 1.0 else None)
         miss = target_miss(result.report)
         tries.append({"time_scale": scale, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                       "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
@@ -150,6 +161,33 @@ def process_clip(
     best.report = {**best.report, "before": before}  # at the clip's own speed, whatever speed was kept
     if len(config.time_scales) > 1:
         best.report["time_scale_tries"] = tries
+    return best
+
+
+def _best_at_speed(
+    body: Humanoid, clip: ReferenceTrajectory, config: ReferenceConfig, *, first: ClipResult | None = None
+) -> ClipResult:
+    """The first optimisation (``first``, if already computed), then each of
+    ``config.retry_optimise`` while the kept result misses the force or torque target. A retry
+    replaces the first result only if it meets both targets: a reference that stays
+    infeasible is not worth changing (experts may already track it). Every try is in the
+    kept result's report."""
+    best: ClipResult | None = None
+    tries = []
+    for index, settings in enumerate((config.optimise, *config.retry_optimise)):
+        if index == 0 and first is not None:
+            result = first
+        else:
+            result = _process_at_speed(body, clip, dataclasses.replace(config, optimise=settings))
+        tries.append({"optimiser_try": index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                      "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
+        if best is None or target_miss(result.report) <= 1.0:
+            best = dataclasses.replace(result, report={**result.report, "optimiser_try": index})
+        if target_miss(best.report) <= 1.0:
+            break
+    assert best is not None
+    if len(tries) > 1:
+        best.report["optimiser_tries"] = tries
     return best
 
 
@@ -216,9 +254,10 @@ def _load(path: Path, digest: str) -> ClipResult | None:
 
 
 def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
-    """``<clip>.npz`` for the shipped settings; any other result (time-scaled, other contact
-    settings) beside it, named by its settings, so that it replaces nothing."""
-    if config.digest() == ReferenceConfig().digest():
+    """``<clip>.npz`` for the shipped settings' first optimisation (what every setting of
+    retries and time scales starts from); any other result (retried, time-scaled, other
+    contact settings) beside it, named by its settings, so that it replaces nothing."""
+    if config.digest() == own_speed_config(ReferenceConfig()).digest():
         return work_dir / f"{name}.npz"
     return work_dir / f"{name}.{config.digest()}.npz"
 
@@ -227,9 +266,18 @@ def _work(job: tuple[str, str, str, ReferenceConfig]) -> str:
     """One clip in a worker process (cached result written atomically)."""
     library_path, name, work_dir, config = job
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    clip = ClipLibrary(library_path).load(name)
     own = own_speed_config(config)
-    own_speed = _load(_cache_path(Path(work_dir), name, own), own.digest()) if config.time_scales[0] == 1.0 else None
-    result = process_clip(ClipLibrary(library_path).load(name), config, own_speed=own_speed)
+    own_speed = None
+    if config.time_scales[0] == 1.0 and own != config:
+        # The first optimisation at the clip's own speed, cached on its own: every setting of
+        # retries and time scales starts from it, so none of them computes it twice.
+        own_path = _cache_path(Path(work_dir), name, own)
+        own_speed = _load(own_path, own.digest())
+        if own_speed is None:
+            own_speed = process_clip(clip, own)
+            _save(own_path, own_speed, own.digest())
+    result = process_clip(clip, config, own_speed=own_speed)
     _save(_cache_path(Path(work_dir), name, config), result, config.digest())
     return name
 
