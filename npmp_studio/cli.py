@@ -77,6 +77,7 @@ def references(
     time_scale: tuple[float, ...] = (1.0,),
     floating_support: float | None = None,
     retry: bool = True,
+    first_from: Path | None = None,
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
     dynamics-aware optimisation, and the feed-forward nominal for the experts.
@@ -98,6 +99,10 @@ def references(
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
+        first_from: A references library an earlier run wrote (e.g. assets/references.h5):
+            each clip's first try is its stored reference, measured again, and only the clips
+            that miss the targets are optimised again; the others stay exactly as stored, so
+            the experts made on them still match.
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import ContactConfig
@@ -116,8 +121,12 @@ def references(
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)
         return 2
-    reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None,
-                               workers=workers, config=config)
+    try:
+        reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None,
+                                   workers=workers, config=config, first_from=first_from)
+    except ValueError as error:
+        print(f"npmp-studio references: --first-from: {error}", file=sys.stderr)
+        return 2
     print(f"wrote {out}: {len(reports)} clips; report in {report}")
     return 0
 

@@ -135,15 +135,18 @@ def build_references(
     workers: int = 1,
     progress: bool = True,
     config=None,
+    first_from: str | Path | None = None,
 ) -> dict[str, dict]:
     """The references stage (contacts, repair, dynamics-aware optimisation, feed-forward) over
     a library; resumable through ``work_dir``; returns ``{clip: report}``. ``config``: a
-    :class:`npmp_studio.references.stage.ReferenceConfig` (default: the shipped settings)."""
+    :class:`npmp_studio.references.stage.ReferenceConfig` (default: the shipped settings).
+    ``first_from``: a references library whose stored references are each clip's first try
+    (only clips that miss the targets are optimised again)."""
     from npmp_studio.references.stage import ReferenceConfig
     from npmp_studio.references.stage import build_references as run_stage
 
     reports = run_stage(library, out, work_dir=work_dir, names=names, workers=workers, progress=progress,
-                        config=config or ReferenceConfig())
+                        config=config or ReferenceConfig(), first_from=first_from)
     if report is not None:
         write_json_atomic(report, {"clips": reports})
     return reports

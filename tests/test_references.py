@@ -141,6 +141,7 @@ def test_the_contact_fit_keeps_joints_inside_their_limits_when_some_forces_can()
 
 
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
+    from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import ReferenceConfig, build_references, target_miss
 
     work = tmp_path / "work"
@@ -165,6 +166,44 @@ def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(s
     assert run["after"]["max_torque_ratio"] == tries[run["optimiser_try"]]["max_torque_ratio"]
     # Flights are ballistic whichever try is kept (make_ballistic runs after every optimisation).
     assert run["after"]["flight_com_acceleration_error_m_s2"] < 1e-6
+    table = quality_markdown(retried)
+    assert "- Retried optimisation (after a miss): 1 clips" in table
+    assert ("(retry 1)" in table) == retry_meets
+
+
+def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(shipped, tmp_path):
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.stage import ReferenceConfig, build_references
+
+    names = ["deepmimic_walk", "cmu_002_01"]
+    work = tmp_path / "work"
+    config = ReferenceConfig(retry_optimise=())  # measured again only: no optimisation runs
+    reports = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=work, names=names, config=config,
+                               progress=False, first_from=DEFAULT_REFERENCES)
+    stored, out = ClipLibrary(DEFAULT_REFERENCES), ClipLibrary(tmp_path / "out.h5")
+    for name in names:
+        # The same frames (to the library's 1e-6 storage rounding), labels and feed-forward.
+        np.testing.assert_allclose(out.load(name).qpos, stored.load(name).qpos, atol=2e-6)
+        for key in ("contacts", "ctrl", "act0"):
+            np.testing.assert_array_equal(out.extras(name)[key], stored.extras(name)[key])
+        report, old = reports[name], stored.load(name).info.report.notes["references"]
+        assert report["first_try_from"] == DEFAULT_REFERENCES.name and report["optimiser_try"] == 0
+        assert report["before"]["residual_force_mean_n"] > report["after"]["residual_force_mean_n"]
+        assert report["keypoint_error_vs_mocap_cm_after"] == old["keypoint_error_vs_mocap_cm_after"]
+    # Cached by the stored reference: a second run reads it back.
+    stamps = {p.name: p.stat().st_mtime_ns for p in work.glob("*.npz")}
+    assert len(stamps) == 2
+    assert build_references(shipped.library_path, tmp_path / "out2.h5", work_dir=work, names=names, config=config,
+                            progress=False, first_from=DEFAULT_REFERENCES) == reports
+    assert {p.name: p.stat().st_mtime_ns for p in work.glob("*.npz")} == stamps
+    # A library that lacks a clip, or is not there, is named in the error before any work.
+    with pytest.raises(ValueError, match="out.h5: has no clips \\['deepmimic_run'\\]"):
+        build_references(shipped.library_path, tmp_path / "x.h5", work_dir=work, names=["deepmimic_run"],
+                         config=config, progress=False, first_from=tmp_path / "out.h5")
+    with pytest.raises(ValueError, match="no such references library"):
+        build_references(shipped.library_path, tmp_path / "x.h5", work_dir=work, names=names, config=config,
+                         progress=False, first_from=tmp_path / "missing.h5")
 
 
 def test_feedforward_holds_a_standing_pose_with_its_torques():

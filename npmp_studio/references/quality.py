@@ -57,7 +57,7 @@ def quality_markdown(reports: dict[str, dict]) -> str:
             f"| {b['frames_over_torque_limit']:.0%} -> {a['frames_over_torque_limit']:.0%} | {a['max_torque_ratio']:.2f} "
             f"| {b['flight_com_acceleration_error_m_s2']:.1f} -> {a['flight_com_acceleration_error_m_s2']:.1f} "
             f"| {b['stance_slide_share']:.0%} / {b['stance_float_share']:.0%} -> {a['stance_slide_share']:.0%} / {a['stance_float_share']:.0%} "
-            f"| {_error_text(r)} | {r['optimiser_iterations']} | {_scale_text(r)} |"
+            f"| {_error_text(r)} | {_iterations_text(r)} | {_scale_text(r)} |"
         )
     total = len(reports)
     slowed = sorted(name for name, r in reports.items() if r.get("time_scale", 1.0) != 1.0)
@@ -77,6 +77,11 @@ def quality_markdown(reports: dict[str, dict]) -> str:
         f"{float(np.median([r['keypoint_displacement_cm_mean'] for r in reports.values()])):.2f} cm.",
         f"- Not meeting force and torque: {', '.join(failures) if failures else 'none'}",
     ]
+    if any("optimiser_tries" in r for r in reports.values()):
+        retried = sorted(name for name, r in reports.items() if "optimiser_tries" in r)
+        kept = [name for name in retried if reports[name].get("optimiser_try", 0) > 0]
+        summary.append(f"- Retried optimisation (after a miss): {len(retried)} clips; the retry met both targets and was "
+                       f"kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
@@ -90,6 +95,12 @@ def _scale_text(report: dict) -> str:
         return kept
     tried = ", ".join(f"{t['time_scale']:g}: {t['residual_force_mean_n']:.0f} N / {t['max_torque_ratio']:.2f}" for t in tries)
     return f"{kept} (tried {tried})"
+
+
+def _iterations_text(report: dict) -> str:
+    """The kept optimisation's iterations, and which retry it was if not the first."""
+    kept = report.get("optimiser_try", 0)
+    return f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
 
 
 def _error_text(report: dict) -> str:

@@ -262,13 +262,66 @@ def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
     return work_dir / f"{name}.{config.digest()}.npz"
 
 
-def _work(job: tuple[str, str, str, ReferenceConfig]) -> str:
+def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTrajectory) -> ClipResult:
+    """The reference an earlier run of the stage stored for ``name`` in ``references_path``, as
+    this run's first try: its frames, labels and feed-forward as they are, its report's
+    "after" measured again by this version's measurement.
+
+    Why: the optimisation is deterministic on one machine, but another MuJoCo, SciPy or BLAS
+    build takes it down another path (on the shipped library, joint angles moved by up to
+    0.6 rad). Experts track the stored references, so an update that only retries the clips
+    that miss must leave the others exactly as they are."""
+    path = Path(references_path)
+    stored, extras, notes = _stored_reference(path, name, clip)
+    labels = extras["contacts"].astype(bool)
+    report = {k: v for k, v in notes.items()
+              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries")}
+    clipped = notes["after"].get("feedforward_clipped_share")
+    report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
+    report["first_try_from"] = path.name
+    return ClipResult(qpos=stored.qpos, contacts=labels, ctrl=extras["ctrl"].astype(float), act0=extras["act0"].astype(float),
+                      report=report)
+
+
+def _stored_reference(path: Path, name: str, clip: ReferenceTrajectory):
+    """``name``'s stored reference, extras and stage report in ``path``, checked to be the
+    stage's output for ``clip`` at its own speed."""
+    library = ClipLibrary(path)
+    if name not in library.names():
+        raise ValueError(f"{path}: has no clip {name!r} to take the first try from")
+    stored, extras = library.load(name), library.extras(name)
+    notes = stored.info.report.notes.get("references") if stored.info.report else None
+    if notes is None or "contacts" not in extras:
+        raise ValueError(f"{path}: clip {name!r} has no references-stage output (run `npmp-studio references` on it first)")
+    if stored.num_frames != clip.num_frames or abs(stored.dt_s - clip.dt_s) > 1e-9 or notes.get("time_scale", 1.0) != 1.0:
+        raise ValueError(f"{path}: clip {name!r} has {stored.num_frames} frames of {stored.dt_s:.4f} s (time scale "
+                         f"{notes.get('time_scale', 1.0)}), the input has {clip.num_frames} of {clip.dt_s:.4f} s at its "
+                         "own speed: not the same clip")
+    return stored, extras, notes
+
+
+def _first_try_digest(config: ReferenceConfig, references_path: str | Path, name: str) -> str:
+    """The cache digest of a clip whose first try comes from a stored library: the settings
+    and the stored reference's frames (a changed stored reference is another result)."""
+    qpos = ClipLibrary(references_path).load(name).qpos
+    digest = hashlib.sha1(config.digest().encode())
+    digest.update(np.ascontiguousarray(qpos, dtype=np.float32).tobytes())
+    return digest.hexdigest()[:12]
+
+
+def _work(job: tuple[str, str, str, ReferenceConfig, str | None]) -> str:
     """One clip in a worker process (cached result written atomically)."""
-    library_path, name, work_dir, config = job
+    library_path, name, work_dir, config, first_from = job
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     clip = ClipLibrary(library_path).load(name)
     own = own_speed_config(config)
     own_speed = None
+    if first_from is not None:
+        own_speed = stored_first_try(first_from, name, clip)
+        result = process_clip(clip, config, own_speed=own_speed)
+        digest = _first_try_digest(config, first_from, name)
+        _save(Path(work_dir) / f"{name}.{digest}.npz", result, digest)
+        return name
     if config.time_scales[0] == 1.0 and own != config:
         # The first optimisation at the clip's own speed, cached on its own: every setting of
         # retries and time scales starts from it, so none of them computes it twice.
@@ -291,20 +344,37 @@ def build_references(
     names: list[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    first_from: str | Path | None = None,
 ) -> dict[str, dict]:
-    """Run the stage on every clip (or ``names``); returns ``{clip: report}``."""
+    """Run the stage on every clip (or ``names``); returns ``{clip: report}``. ``first_from``:
+    a references library an earlier run wrote; each clip's first try is its stored reference
+    (re-measured, see :func:`stored_first_try`) instead of a new optimisation, so only the
+    clips that miss the targets are optimised again (and change only if a retry or a slower
+    speed meets them)."""
     library = ClipLibrary(library_path)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    digest = config.digest()
     names = list(names or library.names())
-    todo = [n for n in names if _load(_cache_path(work_dir, n, config), digest) is None]
-    jobs = [(str(library.path), n, str(work_dir), config) for n in todo]
+    if first_from is not None:
+        if not Path(first_from).is_file():
+            raise ValueError(f"{first_from}: no such references library to take the first tries from")
+        missing = sorted(set(names) - set(ClipLibrary(first_from).names()))
+        if missing:
+            raise ValueError(f"{first_from}: has no clips {missing} to take the first tries from")
+        for name in names:
+            _stored_reference(Path(first_from), name, library.load(name))  # fails here, not in a worker
+        digests = {n: _first_try_digest(config, first_from, n) for n in names}
+        paths = {n: work_dir / f"{n}.{digests[n]}.npz" for n in names}
+    else:
+        digests = {n: config.digest() for n in names}
+        paths = {n: _cache_path(work_dir, n, config) for n in names}
+    todo = [n for n in names if _load(paths[n], digests[n]) is None]
+    jobs = [(str(library.path), n, str(work_dir), config, None if first_from is None else str(first_from)) for n in todo]
     run_jobs(_work, jobs, workers=workers, desc="references", progress=progress)
     clips, extras, reports = [], {}, {}
     for name in names:
         clip = library.load(name)
-        result = _load(_cache_path(work_dir, name, config), digest)
+        result = _load(paths[name], digests[name])
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
