@@ -114,11 +114,12 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     changed = tmp_path / "changed.h5"
     write_library(changed, [dataclasses.replace(clip, qpos=moved)], append=False,
                   extras={"deepmimic_jog": shipped.extras("deepmimic_jog")})
-    # The summary made on the old reference: without its clip in this work folder, the record
-    # is stale and is dropped, with a warning.
-    with pytest.warns(UserWarning, match="deepmimic_jog tracks a reference"):
-        assert build_experts(changed, tmp_path / "experts.json", tmp_path / "nominal", work_dir=tmp_path / "empty",
-                             names=[], config=config, progress=False) == []
+    # Written again (frames re-rounded by up to 1e-6): still the same reference, nothing redone.
+    rewritten = tmp_path / "rewritten.h5"
+    write_library(rewritten, [shipped.load("deepmimic_jog")], append=False, extras={"deepmimic_jog": shipped.extras("deepmimic_jog")})
+    build_experts(rewritten, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                  names=["deepmimic_jog"], config=config, progress=False)
+    assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
     build_experts(changed, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "deepmimic_jog.npz").stat().st_mtime_ns != cached

@@ -27,7 +27,6 @@ import hashlib
 import json
 import os
 import tempfile
-import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -137,20 +136,22 @@ def feedback_for_clip(library_path: str | Path, name: str, mpc_record: dict, sta
     return {"record": record, "gains": gains}
 
 
-def reference_fingerprint(library_path: str | Path, name: str) -> str:
-    """A digest of the reference an expert tracks (its frames and timing): a cached expert of a
-    clip whose reference has changed since is stale, whatever its settings."""
-    clip = ClipLibrary(library_path).load(name)
-    digest = hashlib.sha1(np.ascontiguousarray(clip.qpos, dtype=np.float32).tobytes())
-    digest.update(repr(float(clip.dt_s)).encode())
-    return digest.hexdigest()[:12]
+REFERENCE_TOLERANCE = 1e-5
+"""A cached expert is of the current reference when every frame value agrees to this: the
+library stores frames rounded to 1e-6, and writing it again moves them by up to 1e-6."""
+
+
+def reference_frames(library_path: str | Path, name: str) -> np.ndarray:
+    """The reference an expert tracks, as its caches record it: a cached expert of a clip whose
+    reference has changed since is stale, whatever its settings."""
+    return np.ascontiguousarray(ClipLibrary(library_path).load(name).qpos, dtype=np.float32)
 
 
 def _mpc_job(job) -> str:
     library_path, name, cache, config = job
     result = mpc_for_clip(library_path, name, config)
     atomic_savez(Path(cache), record=json.dumps(result["record"]), key=config.mpc_key(), states=result["states"],
-                 controls=result["controls"], reference=reference_fingerprint(library_path, name))
+                 controls=result["controls"], reference_qpos=reference_frames(library_path, name))
     return name
 
 
@@ -160,19 +161,21 @@ def _feedback_job(job) -> str:
         mpc_record, states, controls = json.loads(str(mpc["record"])), mpc["states"], mpc["controls"]
     result = feedback_for_clip(library_path, name, mpc_record, states, controls, config)
     atomic_savez(Path(cache), record=json.dumps(result["record"]), key=config.feedback_key(), gains=result["gains"].astype(np.float32),
-                 reference=reference_fingerprint(library_path, name))
+                 reference_qpos=reference_frames(library_path, name))
     return name
 
 
-def _cache_current(path: Path, key: str, reference: str | None = None) -> bool:
-    """Cached under ``key`` and, where it records one, for the ``reference`` fingerprint (files
-    written before fingerprints existed carry none and are taken as they are)."""
+def _cache_current(path: Path, key: str, reference: np.ndarray | None = None) -> bool:
+    """Cached under ``key`` and, where it records one, for the ``reference`` frames (files
+    written before references were recorded carry none and are taken as they are)."""
     if not path.is_file():
         return False
     try:
         with np.load(path) as cached:
-            if reference is not None and "reference" in cached and str(cached["reference"]) != reference:
-                return False
+            if reference is not None and "reference_qpos" in cached:
+                stored = cached["reference_qpos"]
+                if stored.shape != reference.shape or not np.allclose(stored, reference, rtol=0.0, atol=REFERENCE_TOLERANCE):
+                    return False
             return "key" in cached and str(cached["key"]) == key
     except (OSError, ValueError):
         return False  # a file cut short by a kill: redo it
@@ -186,15 +189,15 @@ def _run_stages(library_path, names, run_dir: Path, config: ExpertConfig, worker
     mpc_key = config.mpc_key()
     in_library = set(ClipLibrary(library_path).names())
     cached = {p.stem for p in run_dir.glob("*.npz")} & in_library
-    fingerprints = {n: reference_fingerprint(library_path, n) for n in cached | set(names)}
+    references = {n: reference_frames(library_path, n) for n in cached | set(names)}
     mpc_jobs = [(str(library_path), n, str(run_dir / f"{n}.npz"), config) for n in names
-                if not _cache_current(run_dir / f"{n}.npz", mpc_key, fingerprints[n])]
+                if not _cache_current(run_dir / f"{n}.npz", mpc_key, references[n])]
     run_jobs(_mpc_job, mpc_jobs, workers=workers, desc=f"experts: MPC{label}", progress=progress, ray_address=ray_address)
     redone = {job[1] for job in mpc_jobs}  # their gains and noise rollouts are of the old run
     key = config.feedback_key()
-    done = sorted(n for n in fingerprints if _cache_current(run_dir / f"{n}.npz", mpc_key, fingerprints[n]))
+    done = sorted(n for n in references if _cache_current(run_dir / f"{n}.npz", mpc_key, references[n]))
     feedback_jobs = [(str(library_path), n, str(run_dir / f"{n}.npz"), str(feedback_dir / f"{n}.npz"), config)
-                     for n in done if n in redone or not _cache_current(feedback_dir / f"{n}.npz", key, fingerprints[n])]
+                     for n in done if n in redone or not _cache_current(feedback_dir / f"{n}.npz", key, references[n])]
     run_jobs(_feedback_job, feedback_jobs, workers=workers, desc=f"experts: feedback and noise{label}", progress=progress,
              ray_address=ray_address)
     return done
@@ -264,7 +267,7 @@ def build_experts(
     """Experts for ``names`` (stages already in ``work_dir`` are reused); writes the summary of
     every clip done so far and their nominals. Records already in ``summary_path`` for clips
     this work folder has not done (e.g. the shipped experts, made in a work folder of another
-    machine) are kept, unless their clip left the library or its reference changed since.
+    machine) are kept, unless their clip left the library.
     ``ray_address``: run the clips as tasks on a Ray cluster instead of local worker processes."""
     work_dir = Path(work_dir)
     main = config.for_candidate(config.mpc)
@@ -314,7 +317,6 @@ def build_experts(
             record["mpc_settings"] = selection["runs"][selection["chosen"]]["mpc"]
             record["selection"] = {"kept": selection["chosen"], "seed": selection["seed"],
                                    "runs": selection["runs"]}
-        record["reference"] = reference_fingerprint(library_path, name)
         records.append(record)
         with np.load(run_dir / f"{name}.npz") as mpc:
             atomic_savez(Path(nominal_dir) / f"{name}.npz", states=mpc["states"].astype(np.float32),
@@ -325,9 +327,9 @@ def build_experts(
 
 
 def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[str]) -> list[dict]:
-    """The records of ``summary_path`` that a new summary keeps: clips not in ``done``, still
-    in the library, made on the reference the library holds now (a record written before
-    fingerprints existed carries none and is kept)."""
+    """The records of ``summary_path`` that a new summary keeps: clips not in ``done`` and
+    still in the library. (Whether such a clip's reference changed since its expert was made
+    is not known here: the summary records no reference; rerun its expert if it did.)"""
     path = Path(summary_path)
     if not path.is_file():
         return []
@@ -338,17 +340,7 @@ def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[
     if not isinstance(existing, list) or not all(isinstance(r, dict) and "clip" in r for r in existing):
         raise RuntimeError(f"{path}: not an experts summary (a list of records with a 'clip'); move it away to start a new one")
     in_library = set(ClipLibrary(library_path).names())
-    kept = []
-    for record in existing:
-        name = record["clip"]
-        if name in done or name not in in_library:
-            continue
-        if "reference" in record and record["reference"] != reference_fingerprint(library_path, name):
-            warnings.warn(f"{path}: the expert of {name} tracks a reference {library_path} no longer holds; "
-                          f"its record is dropped (run `npmp-studio experts --clip {name}` to remake it)", stacklevel=2)
-            continue
-        kept.append(record)
-    return kept
+    return [record for record in existing if record["clip"] not in done and record["clip"] in in_library]
 
 
 def _selection_key(path: Path) -> str | None:
