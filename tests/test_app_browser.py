@@ -23,8 +23,11 @@ CHROMIUM_ARGS = [
     "--disable-component-update", "--disable-sync", "--no-first-run",
 ]
 GUI_TIMEOUT_MS = 30_000
-JOB_TIMEOUT_MS = 120_000
-"""For what waits on a worker's job (an optimisation, a splice run): minutes under load here."""
+JOB_TIMEOUT_MS = 300_000
+"""For what waits on a worker's job (an optimisation, a splice run): minutes under load here.
+A bound, not a speed claim: the walk's latent optimisation alone takes ~60 s on this 2-core
+machine (without the experts' stored gains, which a fresh clone lacks, it fits them first),
+and beside the app's playback and software WebGL it passed 120 s in one CI run."""
 VIEWPORT = {"width": 900, "height": 600}
 """Small: Chromium renders WebGL in software here, and every open tab costs CPU."""
 SCENE_REGION = {"x": 0, "y": 150, "width": 540, "height": 450}
