@@ -418,6 +418,7 @@ def optimize_latents(
     iterations: int = 60,
     prior_weight: float = 1e-3,
     relabel_rounds: int | None = None,
+    relabel_mix: float | None = None,
 ) -> int:
     """Latent optimisation (paper eq. 10) of one clip: fit the latents to the expert's actions
     along its states (the reference's without an expert), then run both in physics.
@@ -432,15 +433,20 @@ def optimize_latents(
         prior_weight: Weight of the AR(1) prior's negative log-density.
         relabel_rounds: Rounds of relabelling the decoder's own states with the expert's
             feedback law after the fit (0: eq. 10 alone; default: OptimiseConfig's).
+        relabel_mix: Share of the expert's action in the first round's labelling run, in [0, 1]
+            (DAgger's beta; it shrinks each round; 0: the decoder alone; default: OptimiseConfig's).
     """
 
     from npmp_studio.analysis.optimise import OptimiseConfig
 
     try:
         rounds = OptimiseConfig.relabel_rounds if relabel_rounds is None else relabel_rounds
+        mix = OptimiseConfig.relabel_mix if relabel_mix is None else relabel_mix
         if iterations < 1 or prior_weight < 0 or rounds < 0:
             raise ValueError("--iterations must be >= 1, --prior-weight >= 0 and --relabel-rounds >= 0")
-        config = OptimiseConfig(iterations=iterations, prior_weight=prior_weight, relabel_rounds=rounds)
+        if not 0.0 <= mix <= 1.0:
+            raise ValueError(f"--relabel-mix must be in [0, 1], got {mix}")
+        config = OptimiseConfig(iterations=iterations, prior_weight=prior_weight, relabel_rounds=rounds, relabel_mix=mix)
         result = _session(model, library).optimise(clip, config)
     except (ValueError, FileNotFoundError, OSError) as error:
         print(f"npmp-studio optimize-latents: {error}", file=sys.stderr)

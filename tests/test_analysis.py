@@ -68,6 +68,36 @@ def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_pa
     assert result["kept"] == ("one-shot" if max(returns) == returns[0] else "optimised")
 
 
+def test_labelling_runs_mix_the_experts_action_into_the_decoders(session, tmp_path):
+    from npmp_studio.analysis.expert_rollout import find_expert
+    from npmp_studio.analysis.optimise import relabelled_rows
+    from npmp_studio.datasets.features import split_observation
+    from npmp_studio.model.imitation import make_env
+
+    clip = "deepmimic_run"
+    expert, _ = find_expert(clip, work_dir=tmp_path, nominal_dir=session.nominal_dir)
+    env = make_env(session.library.load(clip))
+    latents = session.latents(clip)
+    # mix 0: the decoder's own run (the one-shot imitation), labelled by the expert
+    proprio, labels, steps = relabelled_rows(session.model, env, latents, expert.policy)
+    assert len(labels) == len(session.imitate(clip, latents).rewards)
+    np.testing.assert_array_equal(steps, np.arange(len(labels)))
+    # mix 1: the expert's feedback law itself runs, so its labels are the actions run
+    proprio, labels, _ = relabelled_rows(session.model, env, latents, expert.policy, mix=1.0)
+    env.reset(0)
+    for t in range(len(labels)):
+        np.testing.assert_allclose(split_observation(env)[0], proprio[t], atol=1e-5)
+        action = expert.policy.action(env.model, env.data, t)
+        np.testing.assert_allclose(action, labels[t], atol=1e-12)
+        env.step(action)
+    # noise moves the run off the decoder's path, reproducibly for a seed
+    noisy = [relabelled_rows(session.model, env, latents, expert.policy, noise=0.1, rng=np.random.default_rng(3))[0]
+             for _ in range(2)]
+    np.testing.assert_array_equal(noisy[0], noisy[1])
+    steps = min(len(noisy[0]), len(proprio))
+    assert not np.allclose(noisy[0][1:steps], relabelled_rows(session.model, env, latents, expert.policy)[0][1:steps])
+
+
 def test_pca_is_deterministic_and_matches_sklearn(session, tmp_path):
     latents = {name: session.latents(name) for name in ("cmu_007_08", "deepmimic_walk", "cmu_002_03")}
     projection = fit_projection(latents)

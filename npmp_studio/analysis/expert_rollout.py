@@ -7,7 +7,8 @@ and its TVLQR gains from the experts' work folder (``runs/experts``, written by
 ``npmp-studio experts``; 4 MB a clip, not shipped). Without that folder (a fresh checkout) the
 gains are fitted again along the shipped nominal (``assets/experts/<clip>.npz``) with the
 experts stage's own functions: the same law, seconds per clip instead of a file read (about
-0.15 s per control step on 2 cores).
+0.15 s per control step on 2 cores). Fitted gains are kept in ``<work folder>/fitted_gains/``
+(float32, ~5 MB a 4 s clip, keyed by the nominal file's hash), so a clip pays the fit once.
 
 Usage::
 
@@ -17,6 +18,9 @@ Usage::
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,11 +71,42 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert
         raise FileNotFoundError(f"{clip!r} has no expert: no gains under {work_dir} and no nominal {path}")
     with np.load(path) as nominal:
         states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
-    body = load_humanoid()
-    a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    gains = lqr_gains(body, a, b, FeedbackConfig())
-    policy = FeedbackPolicy(states[:-1], controls, gains)
-    return Expert(clip, {"clip": clip}, policy), "fitted along the nominal"
+    digest = hashlib.sha1(path.read_bytes()).hexdigest()
+    cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
+    gains = _cached_gains(cache, digest, len(controls))
+    source = "fitted along the nominal (cached)"
+    if gains is None:
+        body = load_humanoid()
+        a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
+        # float32 as stored, so a fresh fit and a cached one give the same law
+        gains = lqr_gains(body, a, b, FeedbackConfig()).astype(np.float32)
+        _store_gains(cache, digest, gains)
+        source = "fitted along the nominal"
+    policy = FeedbackPolicy(states[:-1], controls, gains.astype(float))
+    return Expert(clip, {"clip": clip}, policy), source
+
+
+def _cached_gains(cache: Path, digest: str, steps: int) -> np.ndarray | None:
+    """The cached gains if they were fitted on this nominal; None otherwise (or unreadable)."""
+    try:
+        with np.load(cache) as stored:
+            if str(stored["nominal_sha1"]) == digest and len(stored["gains"]) == steps:
+                return stored["gains"]
+    except (OSError, KeyError, ValueError):
+        pass
+    return None
+
+
+def _store_gains(cache: Path, digest: str, gains: np.ndarray) -> None:
+    """Atomically (a temporary file renamed); a cache that cannot be written is skipped."""
+    try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=cache.parent, suffix=".npz")
+        with os.fdopen(handle, "wb") as stream:
+            np.savez(stream, gains=gains, nominal_sha1=np.array(digest))
+        os.replace(temporary, cache)
+    except OSError:
+        pass
 
 
 def simulate_expert(reference: ReferenceTrajectory, expert: Expert, *, gains_source: str = "") -> ExpertRun:

@@ -12,8 +12,12 @@ lowers the action error ten-fold but barely the falls, because in physics the de
 the nominal and meets states it was never fitted on. With an expert, each round runs the
 decoder with the current latents in physics, labels every state it visited with what the
 expert's feedback law ``mu_E(s, t) = a*_t - K_t (s - s*_t)`` would do there, and refits the
-latents on all labels so far (each label tied to its step's latent). Every round is run in
-physics anyway, so the clip keeps the latents that did best there, the one-shot's included.
+latents on all labels so far (each label tied to its step's latent). As in DAgger, the run
+that collects the labels mixes the expert into the decoder (``relabel_mix``, beta: first the
+expert's own law, then less each round), so the labels cover the whole clip from the first
+round instead of ending where the decoder falls. Every round is run in physics with the
+decoder alone anyway, so the clip keeps the latents that did best there, the one-shot's
+included.
 """
 
 from __future__ import annotations
@@ -40,12 +44,25 @@ class OptimiseConfig:
     learning_rate: float = 0.1
     """60 Adam steps at 0.1 reach the action error of 150 at 0.05 (cmu_007_05: 1.09 -> 0.117 vs 0.113)."""
     prior_weight: float = 1e-3
-    relabel_rounds: int = 20
+    relabel_rounds: int = 10
     """Rounds of relabelling by the expert's feedback law after the fit (0: eq. 10 alone);
-    clips without an expert skip them. 20: on the 11 failed clips measured at both, 20 rounds
-    beat 8 on every one (+0.03 to +0.18 relative return), at ~2.5x the time (docs/RESULTS.md)."""
+    clips without an expert skip them. With the expert mixed into the labelling runs (below),
+    the best run is found by round 5-9 on most clips (docs/RESULTS.md)."""
     relabel_iterations: int = 150
     """Adam steps per round (the labels grow each round; 60 underfit them)."""
+    relabel_mix: float = 1.0
+    """DAgger's beta: the share of the expert's action in the action run while labelling, in
+    the first round (0: the decoder alone, as it will run). Without it the labels end where the
+    decoder falls, and each round gets only a few steps further: on 8 failed clips the median
+    relative return was 0.42 with 0 and 0.64 with 0.5 (decay 0.7) after 8 rounds, 0.75 with 1.0
+    (decay 0.75) after 10 (docs/RESULTS.md)."""
+    relabel_mix_decay: float = 0.75
+    """The mix is multiplied by this each round."""
+    relabel_noise: float = 0.0
+    """Std of i.i.d. action noise while labelling (DART: labels beside the decoder's path too).
+    Off: 0.05 with 2 runs a round was below no noise on 5 of 5 clips measured."""
+    relabel_rollouts: int = 1
+    """Labelling rollouts per round (more than one only helps with noise)."""
 
 
 class OptimisationCancelled(Exception):
@@ -162,9 +179,12 @@ def run_summary(run: ImitationRun, expert_return: float | None) -> dict:
     }
 
 
-def relabelled_rows(model: NPMP, env, latents: np.ndarray, policy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def relabelled_rows(model: NPMP, env, latents: np.ndarray, policy, *, mix: float = 0.0, noise: float = 0.0,
+                    rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the decoder with ``latents`` in physics; every state it visits (until it falls),
-    observed as the decoder sees it, with the expert ``policy``'s action there and the step."""
+    observed as the decoder sees it, with the expert ``policy``'s action there and the step.
+    ``mix``: the action run is ``mix`` x the expert's + (1 - mix) x the decoder's; ``noise``: plus
+    Gaussian noise of that std (``rng``)."""
     env.reset(0)
     steps = min(len(latents), env.last_step, len(policy.controls))
     z = torch.from_numpy(np.asarray(latents, dtype=np.float32))
@@ -173,8 +193,13 @@ def relabelled_rows(model: NPMP, env, latents: np.ndarray, policy) -> tuple[np.n
         for t in range(steps):
             observed, _ = split_observation(env)
             proprio.append(observed)
-            actions.append(policy.action(env.model, env.data, t))
+            label = policy.action(env.model, env.data, t)
+            actions.append(label)
             action = model.decode(torch.from_numpy(observed)[None], z[t : t + 1])[0].numpy()
+            if mix:
+                action = mix * label + (1.0 - mix) * action
+            if noise:
+                action = np.clip(action + noise * rng.standard_normal(action.shape), -1.0, 1.0)
             if env.step(action).failed:
                 break
     return np.asarray(proprio), np.asarray(actions, np.float32), np.arange(len(actions))
@@ -220,6 +245,7 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
         best_latents, best_score = initial, _physics_score(one_shot)
         scores = [round(best_score, 3)]
         round_config = dataclasses.replace(config, iterations=config.relabel_iterations)
+        rng = np.random.default_rng(0)
         for done in range(rounds + 1):
             run = imitate(model, env, latents)
             scores.append(round(_physics_score(run), 3))
@@ -227,7 +253,10 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
                 best_latents, best_score = latents, _physics_score(run)
             if done == rounds:
                 break
-            demo = demo.extended(*relabelled_rows(model, env, latents, expert.policy))
+            mix = config.relabel_mix * config.relabel_mix_decay**done
+            for _ in range(config.relabel_rollouts):
+                demo = demo.extended(*relabelled_rows(model, env, latents, expert.policy, mix=mix,
+                                                      noise=config.relabel_noise, rng=rng))
             latents, _, error_after = optimise_latents(model, demo, latents, round_config, should_stop=should_stop,
                                                        progress=progress_from(config.iterations + done * config.relabel_iterations))
         latents = best_latents

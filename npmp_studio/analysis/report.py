@@ -2,8 +2,12 @@
 imitations, and splices between clip categories with and without a transition window.
 
     python -m npmp_studio.analysis.report EVAL_JSON [--model models/npmp.pt] [--pairs 8] [--relabel-rounds N]
+        [--shard K/N] [--out OUT.json]
+    python -m npmp_studio.analysis.report --summarise OUT1.json OUT2.json ...
 
-EVAL_JSON: ``npmp-studio eval --json`` of the same model (picks the failed clips).
+EVAL_JSON: ``npmp-studio eval --json`` of the same model (picks the failed clips). ``--shard K/N``
+optimises every N-th failed clip from the K-th (N processes share the cores); ``--summarise``
+reads the shards' ``--out`` files and prints the optimisation table and medians over all.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_REFERENCES
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("evaluation", type=Path)
+    parser.add_argument("evaluation", type=Path, nargs="?")
+    parser.add_argument("--summarise", type=Path, nargs="+", default=None, help="shards' --out files to summarise")
+    parser.add_argument("--shard", default="0/1", help="K/N: every N-th failed clip from the K-th")
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--pairs", type=int, default=8, help="splices per category pair")
     parser.add_argument("--segment", type=int, default=25, help="control steps per segment")
@@ -33,18 +39,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.summarise:
+        optimised = [record for path in args.summarise for record in json.loads(path.read_text())["optimised"]]
+        print(optimisation_table(sorted(optimised, key=lambda record: record["clip"])))
+        return 0
+    if args.evaluation is None:
+        parser.error("EVAL_JSON is required (or --summarise)")
+    shard, shards = (int(part) for part in args.shard.split("/"))
     from npmp_studio.analysis.optimise import OptimiseConfig
 
     config = OptimiseConfig() if args.relabel_rounds is None else OptimiseConfig(relabel_rounds=args.relabel_rounds)
     torch.set_num_threads(args.threads)
     session = LatentSession(args.model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
     records = json.loads(args.evaluation.read_text())["clips"]
-    failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
+    failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5][shard::shards]
     optimised = []
     for clip in failed:
         result = session.optimise(clip, config)
         optimised.append({k: v for k, v in result.items() if k not in ("latents", "initial_latents")})
         print(f"optimise {clip}: {result['before']['relative_return']} -> {result['after']['relative_return']} ({result['seconds']} s)", flush=True)
+        if args.out is not None:  # after each clip: a long run's finished clips survive a kill
+            _write_json(args.out, {"optimised": optimised, "splices": []})
     trained = set(session.meta["clips"])
     by_category: dict[str, list[str]] = {}
     for info in session.library.infos():
@@ -72,13 +87,33 @@ def main(argv: list[str] | None = None) -> int:
     for pair, windows in table.items():
         print(f"| {pair} | {len(windows[0])} | {np.mean(windows[0]):.0%} | {np.mean(windows[args.window]):.0%} |")
     if optimised:
-        before = [o["before"]["relative_return"] for o in optimised]
-        after = [o["after"]["relative_return"] for o in optimised]
-        print(f"\nlatent optimisation on {len(optimised)} failed clips: median relative return {statistics.median(before):.2f} -> "
-              f"{statistics.median(after):.2f}; median time {statistics.median(o['seconds'] for o in optimised):.1f} s")
+        print("\n" + optimisation_table(optimised))
     if args.out is not None:
-        args.out.write_text(json.dumps({"optimised": optimised, "splices": splices}, indent=1))
+        _write_json(args.out, {"optimised": optimised, "splices": splices})
     return 0
+
+
+def optimisation_table(optimised: list[dict]) -> str:
+    """Per clip one-shot -> optimised relative return and survival, then the medians."""
+    lines = ["| clip | one-shot | optimised | survived, one-shot -> optimised | seconds |", "|---|---|---|---|---|"]
+    for o in optimised:
+        lines.append(f"| {o['clip']} | {o['before']['relative_return']:.2f} | {o['after']['relative_return']:.2f} | "
+                     f"{o['before']['normalized_length']:.2f} -> {o['after']['normalized_length']:.2f} | {o['seconds']:.0f} |")
+    before = [o["before"]["relative_return"] for o in optimised]
+    after = [o["after"]["relative_return"] for o in optimised]
+    lines.append(f"\nlatent optimisation on {len(optimised)} failed clips: median relative return {statistics.median(before):.2f} -> "
+                 f"{statistics.median(after):.2f}; >= 0.80 after: {sum(a >= 0.8 for a in after)}; better: "
+                 f"{sum(a > b for a, b in zip(after, before))}; median normalised length "
+                 f"{statistics.median(o['before']['normalized_length'] for o in optimised):.2f} -> "
+                 f"{statistics.median(o['after']['normalized_length'] for o in optimised):.2f}; "
+                 f"median time {statistics.median(o['seconds'] for o in optimised):.1f} s")
+    return "\n".join(lines)
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps(payload, indent=1))
+    temporary.replace(path)
 
 
 if __name__ == "__main__":
