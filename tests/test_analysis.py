@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -50,6 +52,14 @@ def test_labels_tied_to_their_steps_fit_as_the_plain_demonstration(session):
     pulled, _, _ = optimise_latents(session.model, doubled, initial, config)
     moved = np.linalg.norm(pulled[:steps] - indexed[:steps], axis=1)
     assert moved.argmax() == 3 and moved[3] > 3 * np.median(moved)
+    # Random batches of the rows: a batch as large as the rows is the full fit; a smaller one
+    # is reproducible and still lowers the action error.
+    whole, _, _ = optimise_latents(session.model, spelled, initial, dataclasses.replace(config, label_batch=len(demo.actions)))
+    np.testing.assert_allclose(whole, indexed, atol=1e-6)
+    small = dataclasses.replace(config, label_batch=8)
+    batched, before_b, after_b = optimise_latents(session.model, spelled, initial, small)
+    np.testing.assert_array_equal(batched, optimise_latents(session.model, spelled, initial, small)[0])
+    assert not np.allclose(batched, indexed) and after_b < 0.8 * before_b
 
 
 def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_path):

@@ -63,6 +63,9 @@ class OptimiseConfig:
     Off: 0.05 with 2 runs a round was below no noise on 5 of 5 clips measured."""
     relabel_rollouts: int = 1
     """Labelling rollouts per round (more than one only helps with noise)."""
+    label_batch: int = 0
+    """Rows per Adam step, drawn at random (0: all rows; their number grows every round). 256
+    made the rounds 2-3x faster but scored lower on 3 of 4 clips (cmu_005_01 0.89 -> 0.64)."""
 
 
 class OptimisationCancelled(Exception):
@@ -145,9 +148,12 @@ def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, conf
     for parameter in model.parameters():
         parameter.requires_grad_(False)
     optimiser = torch.optim.Adam([z], lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(0)
 
-    def action_error() -> torch.Tensor:
-        return ((model.decode(proprio, z[row_step]) - target) ** 2).sum(-1)
+    def action_error(batch: torch.Tensor | None = None) -> torch.Tensor:
+        if batch is None:
+            return ((model.decode(proprio, z[row_step]) - target) ** 2).sum(-1)
+        return ((model.decode(proprio[batch], z[row_step[batch]]) - target[batch]) ** 2).sum(-1)
 
     with torch.no_grad():
         before = action_error().mean().item()
@@ -157,7 +163,12 @@ def optimise_latents(model: NPMP, demo: Demonstration, initial: np.ndarray, conf
                 raise OptimisationCancelled(f"cancelled after {iteration} of {config.iterations} steps")
             optimiser.zero_grad()
             prior = (z[0] ** 2).sum() / 2 + ((z[1:] - alpha * z[:-1]) ** 2).sum() / (2 * prior_var)
-            loss = action_error().sum() + config.prior_weight * prior
+            if 0 < config.label_batch < len(rows):  # the mean over a random batch, scaled to the sum
+                batch = torch.randint(len(rows), (config.label_batch,), generator=generator)
+                fit = action_error(batch).mean() * len(rows)
+            else:
+                fit = action_error().sum()
+            loss = fit + config.prior_weight * prior
             loss.backward()
             optimiser.step()
             if progress is not None:
