@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 import tyro
 
 from npmp_studio.errors import NpmpStudioError
-from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_LIBRARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, LibraryBuildConfig, Studio
+from npmp_studio.facade import DEFAULT_EXPERT_NOMINALS, DEFAULT_EXPERTS_SUMMARY, DEFAULT_MODEL, DEFAULT_LIBRARY, DEFAULT_REFERENCES, DEFAULT_REFERENCES_WORK, LibraryBuildConfig, Studio
 
 
 def import_clips(
@@ -191,6 +191,8 @@ def rollouts(
     seed: int = 0,
     workers: int = 1,
     mirror: bool = True,
+    nominals: Path | None = DEFAULT_EXPERT_NOMINALS,
+    experts_summary: Path = DEFAULT_EXPERTS_SUMMARY,
 ) -> int:
     """Expert datasets: noisy rollouts for behavioural cloning (and their left/right mirror) and
     LFPC data (nominal, Jacobians, perturbed copies), one HDF5 file per expert and kind under
@@ -208,6 +210,10 @@ def rollouts(
         workers: Worker processes.
         mirror: Also write bc_mirrored/<clip>.h5, the rollouts mirrored left/right in physics
             (``--no-mirror``: not).
+        nominals: Shipped expert nominals: a clip without a run in EXPERTS_DIR uses its nominal
+            here, with the gains fitted along it (cached in EXPERTS_DIR/fitted_gains); ``None``: only
+            the work folder's experts.
+        experts_summary: The shipped experts' records (whether each is working) for those clips.
     """
     from npmp_studio.datasets.bc import RolloutConfig
     from npmp_studio.datasets.lfpc import LFPCConfig
@@ -221,8 +227,9 @@ def rollouts(
     config = DatasetConfig(RolloutConfig(rollouts=rollouts, noise_std=noise, seed=seed), LFPCConfig(perturbations=perturbations, seed=seed),
                            mirror=mirror)
     try:
-        done, broken = build_datasets(library, experts_dir, out, names=list(clip) or None, config=config, workers=workers)
-    except FileNotFoundError as error:
+        done, broken = build_datasets(library, experts_dir, out, names=list(clip) or None, config=config, workers=workers,
+                                      nominal_dir=nominals, experts_summary=experts_summary)
+    except (FileNotFoundError, ValueError) as error:
         print(f"npmp-studio rollouts: {error}", file=sys.stderr)
         return 2
     print(f"datasets for {len(done)} experts in {out}" + (f"; skipped (expert did not finish its clip): {broken}" if broken else ""))
@@ -237,7 +244,11 @@ def dagger(
     dataset: Path = DEFAULT_REFERENCES_WORK.parent / "datasets",
     rollouts: int = 20,
     noise: float = 0.05,
+    expert_mix: float = 0.0,
     seed: int = 0,
+    workers: int = 1,
+    nominals: Path | None = DEFAULT_EXPERT_NOMINALS,
+    experts_summary: Path = DEFAULT_EXPERTS_SUMMARY,
 ) -> int:
     """DAgger data: MODEL's own one-shot runs on each clip, every visited state labelled by the
     clip's expert (its feedback law), written to DATASET/dagger/<clip>.h5 for ``train --dagger``.
@@ -250,17 +261,25 @@ def dagger(
         dataset: Folder written by ``npmp-studio rollouts``.
         rollouts: Closed-loop runs per clip (half from the clip start, half from random steps).
         noise: Action noise std on the model's actions.
+        expert_mix: DAgger's beta: the runs execute beta x the expert's law + (1 - beta) x the
+            model's action (0: the model alone).
         seed: Base seed.
+        workers: Worker processes (one clip each at a time).
+        nominals: Shipped expert nominals for clips without a run in EXPERTS_DIR (``None``: none).
+        experts_summary: The shipped experts' records for those clips.
     """
     from npmp_studio.model.dagger import DaggerConfig, build_dagger
 
     try:
-        if rollouts < 1 or noise < 0:
-            raise ValueError("--rollouts must be at least 1 and --noise >= 0")
+        if rollouts < 1 or noise < 0 or workers < 1:
+            raise ValueError("--rollouts and --workers must be at least 1 and --noise >= 0")
+        if not 0.0 <= expert_mix <= 1.0:
+            raise ValueError(f"--expert-mix must be in [0, 1], got {expert_mix}")
         if not model.is_file():
             raise FileNotFoundError(f"{model}: no such model")
         done = build_dagger(model, library, experts_dir, dataset, names=list(clip) or None,
-                            config=DaggerConfig(rollouts=rollouts, noise_std=noise, seed=seed))
+                            config=DaggerConfig(rollouts=rollouts, noise_std=noise, expert_mix=expert_mix, seed=seed),
+                            nominal_dir=nominals, experts_summary=experts_summary, workers=workers)
     except (ValueError, FileNotFoundError) as error:
         print(f"npmp-studio dagger: {error}", file=sys.stderr)
         return 2
@@ -282,6 +301,7 @@ def train(
     clip: tuple[str, ...] = (),
     mirror: bool | None = None,
     dagger: bool | None = None,
+    dagger_fraction: float | None = None,
     init_from: Path | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
@@ -302,6 +322,8 @@ def train(
         mirror: Also train on the mirrored rollouts (bc_mirrored/; default: the config's).
         dagger: Also train on a model's own runs labelled by the experts (dagger/, from
             ``npmp-studio dagger``; default: the config's).
+        dagger_fraction: With --dagger, the share of each batch drawn from the DAgger rows, in
+            [0, 1) (default: the config's; none: in proportion to the rows).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
     """
@@ -326,7 +348,7 @@ def train(
         if alpha is not None:
             model = dataclasses.replace(model, alpha=alpha)
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
-                                       "mirror": mirror, "dagger": dagger}.items() if v is not None}
+                                       "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)

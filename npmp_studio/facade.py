@@ -18,6 +18,8 @@ DEFAULT_REFERENCES = REPO_ROOT / "assets" / "references.h5"
 DEFAULT_REFERENCES_WORK = REPO_ROOT / "runs" / "references"
 DEFAULT_MODEL = REPO_ROOT / "models" / "npmp.pt"
 DEFAULT_EXPERTS_SUMMARY = REPO_ROOT / "assets" / "experts.json"
+DEFAULT_EXPERT_NOMINALS = REPO_ROOT / "assets" / "experts"
+"""The shipped experts' nominal trajectories (states, controls), one ``<clip>.npz`` each."""
 DEFAULT_HL_POLICIES = {task: REPO_ROOT / "models" / f"hl_{task}.pt" for task in ("go_to_target", "speed")}
 """The shipped high-level policies of the reuse tasks (``npmp-studio train-reuse``), by task."""
 def find_data_dir() -> Path:

@@ -122,6 +122,46 @@ def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
     assert os.stat(out / "bc_mirrored" / "cmu_007_08.h5").st_mtime_ns == mirrored_stamp
 
 
+def test_dataset_stage_uses_a_shipped_nominal_where_the_work_folder_has_no_expert(tmp_path, walk_expert):
+    """A fresh checkout has no experts' work folder: the stage takes the shipped nominal with
+    its gains fitted (here the cache is seeded with the fixture's gains, so the law is known),
+    keys the data by the nominal's hash and skips a clip whose record says it is not working."""
+    import json
+
+    from npmp_studio.datasets.stage import DatasetConfig, build_datasets, working_experts
+    from npmp_studio.experts.nominal import _store_gains, nominal_digest
+    from npmp_studio.experts.stage import atomic_savez
+
+    nominals, work = tmp_path / "nominals", tmp_path / "work"
+    states = np.vstack([walk_expert.policy.states, walk_expert.policy.states[-1:]])
+    for name in ("cmu_007_08", "cmu_007_01"):
+        atomic_savez(nominals / f"{name}.npz", states=states, controls=walk_expert.policy.controls)
+    _store_gains(work / "fitted_gains" / "cmu_007_08.npz", nominal_digest(nominals, "cmu_007_08"),
+                 walk_expert.policy.gains.astype(np.float32))
+    summary = tmp_path / "experts.json"
+    summary.write_text(json.dumps([{"clip": "cmu_007_08", "working": True, "mean_reward": 0.7},
+                                   {"clip": "cmu_007_01", "working": False}]))
+    config = DatasetConfig(RolloutConfig(rollouts=2, noise_std=0.0), LFPCConfig(perturbations=1, estimate_rollouts=1), mirror=False)
+    out = tmp_path / "data"
+    done, broken = build_datasets(DEFAULT_REFERENCES, work, out, config=config, nominal_dir=nominals,
+                                  experts_summary=summary, progress=False)
+    assert done == ["cmu_007_08"] and broken == ["cmu_007_01"]
+    with h5py.File(out / "bc" / "cmu_007_08.h5") as f:
+        assert f.attrs["expert_key"] == "nominal-sha1:" + nominal_digest(nominals, "cmu_007_08")
+        assert json.loads(f.attrs["expert_record"])["mean_reward"] == 0.7
+        # Without noise, the first rollout's actions are the fixture's feedback law at its states.
+        body = load_humanoid()
+        data = mujoco.MjData(body.model)
+        state = f["state"][4].astype(float)
+        data.qpos[:], data.qvel[:], data.act[:] = state[: body.nq], state[body.nq : body.nq + body.nv], state[body.nq + body.nv :]
+        np.testing.assert_allclose(f["mean_action"][4], walk_expert.policy.action(body.model, data, int(f["time_step"][4])), atol=2e-3)
+    assert (out / "lfpc" / "cmu_007_08.h5").is_file()
+    # Without the nominals the work folder alone has nothing; an unknown clip names both folders.
+    assert working_experts(work) == ([], [])
+    with pytest.raises(FileNotFoundError, match="nominals"):
+        working_experts(work, ["cmu_999_99"], nominal_dir=nominals)
+
+
 def test_mirrored_controls_from_the_mirrored_state_replay_the_mirror_image_in_physics(walk_expert):
     """The mirror maps (state, velocities, activations, controls) agree with MuJoCo: the expert's
     nominal controls mirrored, from the mirrored start, walk the mirror image of the walk."""

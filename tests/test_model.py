@@ -139,6 +139,32 @@ def test_dagger_rows_are_the_models_one_shot_run_labelled_by_the_expert(tmp_path
     assert not np.allclose(rows.mean_action[:length], rows.action[:length])  # labels are the expert's, not the model's
 
 
+def test_dagger_mix_one_runs_the_experts_law_and_mix_half_runs_between(tmp_path):
+    """beta = 1: the runs execute the expert's feedback law (its labels), closed loop from where
+    one-shot imitation starts; beta = 0.5: halfway between the expert and the model."""
+    from conftest import require_data
+    from npmp_studio.analysis.expert_rollout import find_expert
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_EXPERT_NOMINALS, DEFAULT_MODEL, DEFAULT_REFERENCES
+    from npmp_studio.model.dagger import DaggerConfig, dagger_rollouts
+    from npmp_studio.model.imitation import encode_features, make_env, reference_on_itself
+    from npmp_studio.model.train import load_model
+
+    require_data()
+    model, _, _ = load_model(DEFAULT_MODEL)
+    clip = "deepmimic_run"
+    reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
+    expert, _ = find_expert(clip, work_dir=tmp_path, nominal_dir=DEFAULT_EXPERT_NOMINALS)
+    expert_run = dagger_rollouts(model, reference, expert, DaggerConfig(rollouts=1, noise_std=0.0, expert_mix=1.0, random_start_fraction=0.0))
+    np.testing.assert_allclose(expert_run.action, np.clip(expert_run.mean_action, -1, 1), atol=1e-6)
+    assert expert_run.episode_length[0] == len(expert_run.reward)
+    half = dagger_rollouts(model, reference, expert, DaggerConfig(rollouts=1, noise_std=0.0, expert_mix=0.5, random_start_fraction=0.0))
+    latents = torch.from_numpy(encode_features(model, reference_on_itself(make_env(reference))))
+    t = 3
+    decoded = model.decode(torch.from_numpy(half.proprio[t : t + 1].astype(np.float32)), latents[t : t + 1])[0].detach().numpy()
+    np.testing.assert_allclose(half.action[t], np.clip(0.5 * half.mean_action[t] + 0.5 * decoded, -1, 1), atol=1e-5)
+
+
 def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_dataset):
     import shutil
 
@@ -160,6 +186,14 @@ def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_d
     assert [(dataset / "dagger" / f"{c}.h5").stat().st_mtime_ns for c in clips] == stamps  # current: kept
     plain, both = load_bc(dataset, clips, 10), load_bc(dataset, clips, 10, dagger=True)
     assert len(both.proprio) > len(plain.proprio)
+    # The DAgger rows follow the rollouts; with a fraction, that share of each batch is drawn from them.
+    half = load_bc(dataset, clips, 10, dagger=True, dagger_fraction=0.5)
+    starts = half.window_starts(64, np.random.default_rng(0))
+    assert (starts >= len(plain.proprio)).sum() == 32 and set(starts) <= set(both.starts)
+    share = (both.window_starts(4000, np.random.default_rng(0)) >= len(plain.proprio)).mean()
+    assert abs(share - (both.starts >= len(plain.proprio)).mean()) < 0.05  # None: in proportion to the rows
+    with pytest.raises(ValueError, match="dagger_fraction"):
+        load_bc(dataset, clips, 10, dagger=True, dagger_fraction=1.0)
     assert data_hash(dataset, clips, "bc", dagger=True) != data_hash(dataset, clips, "bc")
     meta = train(config, dataset, tmp_path / "run", progress=False)
     # Going on from a model: its weights are the start; another shape is refused.

@@ -2,13 +2,8 @@
 ``mu_E(s, t) = a*_t - K_t (s - s*_t)`` closed loop in MuJoCo, no noise (not a replay of its
 nominal states).
 
-Where the expert comes from: :func:`npmp_studio.experts.stage.load_expert` reads the MPC run
-and its TVLQR gains from the experts' work folder (``runs/experts``, written by
-``npmp-studio experts``; 4 MB a clip, not shipped). Without that folder (a fresh checkout) the
-gains are fitted again along the shipped nominal (``assets/experts/<clip>.npz``) with the
-experts stage's own functions: the same law, seconds per clip instead of a file read (about
-0.15 s per control step on 2 cores). Fitted gains are kept in ``<work folder>/fitted_gains/``
-(float32, ~5 MB a 4 s clip, keyed by the nominal file's hash), so a clip pays the fit once.
+Where the expert comes from: :func:`npmp_studio.experts.nominal.find_expert` (the work folder's
+MPC run and gains, or the shipped nominal with its gains fitted again and cached).
 
 Usage::
 
@@ -18,9 +13,6 @@ Usage::
 
 from __future__ import annotations
 
-import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,9 +20,8 @@ import mujoco
 import numpy as np
 
 from npmp_studio.clips.trajectory import ReferenceTrajectory
-from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, linearise, lqr_gains, sanitise_jacobians
-from npmp_studio.experts.stage import Expert, load_expert
-from npmp_studio.humanoid import load_humanoid
+from npmp_studio.experts.nominal import find_expert, has_expert, nominal_path  # noqa: F401 (the analysis façade's names)
+from npmp_studio.experts.stage import Expert
 from npmp_studio.sim import ReferenceFeatures, TrackingEnv
 
 
@@ -47,66 +38,6 @@ class ExpertRun:
     total_steps: int
     gains_source: str
     """``"work folder"`` (load_expert) or ``"fitted along the nominal"``."""
-
-
-def nominal_path(nominal_dir: Path, clip: str) -> Path:
-    return Path(nominal_dir) / f"{clip}.npz"
-
-
-def has_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> bool:
-    """Whether ``clip`` has an expert: its gains in the work folder or its shipped nominal."""
-    work = Path(work_dir)
-    in_work = (work / f"{clip}.npz").is_file() and (work / "feedback" / f"{clip}.npz").is_file()
-    return in_work or nominal_path(nominal_dir, clip).is_file()
-
-
-def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert, str]:
-    """The expert of ``clip`` and where its gains came from; FileNotFoundError without one."""
-    try:
-        return load_expert(work_dir, clip), "work folder"
-    except FileNotFoundError:
-        pass
-    path = nominal_path(nominal_dir, clip)
-    if not path.is_file():
-        raise FileNotFoundError(f"{clip!r} has no expert: no gains under {work_dir} and no nominal {path}")
-    with np.load(path) as nominal:
-        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
-    digest = hashlib.sha1(path.read_bytes()).hexdigest()
-    cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
-    gains = _cached_gains(cache, digest, len(controls))
-    source = "fitted along the nominal (cached)"
-    if gains is None:
-        body = load_humanoid()
-        a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
-        # float32 as stored, so a fresh fit and a cached one give the same law
-        gains = lqr_gains(body, a, b, FeedbackConfig()).astype(np.float32)
-        _store_gains(cache, digest, gains)
-        source = "fitted along the nominal"
-    policy = FeedbackPolicy(states[:-1], controls, gains.astype(float))
-    return Expert(clip, {"clip": clip}, policy), source
-
-
-def _cached_gains(cache: Path, digest: str, steps: int) -> np.ndarray | None:
-    """The cached gains if they were fitted on this nominal; None otherwise (or unreadable)."""
-    try:
-        with np.load(cache) as stored:
-            if str(stored["nominal_sha1"]) == digest and len(stored["gains"]) == steps:
-                return stored["gains"]
-    except (OSError, KeyError, ValueError):
-        pass
-    return None
-
-
-def _store_gains(cache: Path, digest: str, gains: np.ndarray) -> None:
-    """Atomically (a temporary file renamed); a cache that cannot be written is skipped."""
-    try:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=cache.parent, suffix=".npz")
-        with os.fdopen(handle, "wb") as stream:
-            np.savez(stream, gains=gains, nominal_sha1=np.array(digest))
-        os.replace(temporary, cache)
-    except OSError:
-        pass
 
 
 def simulate_expert(reference: ReferenceTrajectory, expert: Expert, *, gains_source: str = "") -> ExpertRun:

@@ -6,6 +6,11 @@
 and carry in their attributes the expert they came from (clip, feedback key, record) and the
 configuration and seeds, so a killed run resumes by skipping the files that are current, and a
 refitted expert or a new configuration regenerates them. Large and regenerable: not committed.
+
+Experts come from the experts' work folder (the MPC run and its gains) or, for a clip without
+one there (a fresh checkout), from its shipped nominal (``assets/experts/<clip>.npz``) with the
+gains fitted along it and cached (:mod:`npmp_studio.experts.nominal`); such data are keyed by
+the nominal file's hash and take the expert's record from the shipped ``experts.json``.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.datasets.bc import RolloutConfig, roll_out
 from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
 from npmp_studio.datasets.mirror import mirror_bc
-from npmp_studio.experts.stage import expert_run_dir, load_expert
+from npmp_studio.experts.nominal import find_expert, nominal_digest
+from npmp_studio.experts.stage import Expert, expert_run_dir, load_expert
 from npmp_studio.parallel import run_jobs
 
 FORMAT_BC = "npmp_studio.bc.v1"
@@ -43,6 +49,18 @@ def _expert_key(experts_dir: Path, name: str) -> str:
     """The kept run's feedback key: a refit, or a clip keeping other MPC settings, regenerates its data."""
     with np.load(expert_run_dir(experts_dir, name) / "feedback" / f"{name}.npz") as fitted:
         return str(fitted["key"])
+
+
+def _in_work_folder(experts_dir: Path, name: str) -> bool:
+    return (experts_dir / "feedback" / f"{name}.npz").is_file()
+
+
+def _resolve_expert(experts_dir: Path, nominal_dir: Path | None, name: str, record: dict | None) -> tuple[Expert, str]:
+    """(expert, key): the work folder's run if it has one, else the shipped nominal's law."""
+    if _in_work_folder(experts_dir, name) or nominal_dir is None:
+        return load_expert(experts_dir, name), _expert_key(experts_dir, name)
+    expert, _ = find_expert(name, work_dir=experts_dir, nominal_dir=nominal_dir)
+    return Expert(name, record or {"clip": name}, expert.policy), f"nominal-sha1:{nominal_digest(nominal_dir, name)}"
 
 
 def _write_h5(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> None:
@@ -86,12 +104,12 @@ def _current(path: Path, expert_key: str, config_json: str) -> bool:
 
 
 def _job(job) -> str:
-    library_path, experts_dir, out_dir, name, config = job
+    library_path, experts_dir, out_dir, name, config, *shipped = job
+    nominal_dir, record = shipped if shipped else (None, None)
     experts_dir, out_dir = Path(experts_dir), Path(out_dir)
     library = ClipLibrary(library_path)
     reference = library.load(name)
-    expert = load_expert(experts_dir, name)
-    key = _expert_key(experts_dir, name)
+    expert, key = _resolve_expert(experts_dir, None if nominal_dir is None else Path(nominal_dir), name, record)
     common = {"clip": name, "split": reference.info.split, "category": reference.info.category,
               "expert_key": key, "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s}
     bc_json, lfpc_json = json.dumps(asdict(config.rollouts), sort_keys=True), json.dumps(asdict(config.lfpc), sort_keys=True)
@@ -118,26 +136,52 @@ def _job(job) -> str:
     return name
 
 
-def working_experts(experts_dir: str | Path, names: list[str] | None = None) -> tuple[list[str], list[str]]:
-    """(clips with a working expert, clips whose expert did not reach the clip's end)."""
+def shipped_records(experts_summary: str | Path | None) -> dict[str, dict]:
+    """Clip -> the shipped expert record (``assets/experts.json``); empty without the file."""
+    if experts_summary is None or not Path(experts_summary).is_file():
+        return {}
+    try:
+        return {record["clip"]: record for record in json.loads(Path(experts_summary).read_text())}
+    except (ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{experts_summary}: not a list of expert records ({error})") from error
+
+
+def working_experts(experts_dir: str | Path, names: list[str] | None = None, *, nominal_dir: str | Path | None = None,
+                    records: dict[str, dict] | None = None) -> tuple[list[str], list[str]]:
+    """(clips with a working expert, clips whose expert did not reach the clip's end): the work
+    folder's fitted experts and, with ``nominal_dir``, the shipped nominals there (working as
+    their ``records`` say)."""
     experts_dir = Path(experts_dir)
-    available = sorted(p.stem for p in (experts_dir / "feedback").glob("*.npz"))
+    records = records or {}
+    in_work = {p.stem for p in (experts_dir / "feedback").glob("*.npz")}
+    shipped = set() if nominal_dir is None else {p.stem for p in Path(nominal_dir).glob("*.npz")} - in_work
+    available = sorted(in_work | shipped)
     if names is not None:
         missing = sorted(set(names) - set(available))
         if missing:
-            raise FileNotFoundError(f"{experts_dir}: no fitted expert for {missing} (run `npmp-studio experts` first)")
+            where = str(experts_dir) + ("" if nominal_dir is None else f" or {nominal_dir}")
+            raise FileNotFoundError(f"{where}: no expert for {missing} (run `npmp-studio experts` first)")
         available = [n for n in available if n in set(names)]
     working, broken = [], []
     for name in available:
-        with np.load(expert_run_dir(experts_dir, name) / "feedback" / f"{name}.npz") as fitted:
-            (working if json.loads(str(fitted["record"])).get("working", True) else broken).append(name)
+        if name in in_work:
+            with np.load(expert_run_dir(experts_dir, name) / "feedback" / f"{name}.npz") as fitted:
+                record = json.loads(str(fitted["record"]))
+        else:
+            record = records.get(name, {})
+        (working if record.get("working", True) else broken).append(name)
     return working, broken
 
 
 def build_datasets(library_path: str | Path, experts_dir: str | Path, out_dir: str | Path, *, names: list[str] | None = None,
-                   config: DatasetConfig = DatasetConfig(), workers: int = 1, progress: bool = True) -> tuple[list[str], list[str]]:
-    """BC and LFPC files for every working expert (or ``names``); returns (done, skipped)."""
-    working, broken = working_experts(experts_dir, names)
-    jobs = [(str(library_path), str(experts_dir), str(out_dir), name, config) for name in working]
+                   config: DatasetConfig = DatasetConfig(), workers: int = 1, progress: bool = True,
+                   nominal_dir: str | Path | None = None, experts_summary: str | Path | None = None) -> tuple[list[str], list[str]]:
+    """BC and LFPC files for every working expert (or ``names``); returns (done, skipped). With
+    ``nominal_dir`` (the shipped ``assets/experts``), clips without a run in ``experts_dir``
+    use their shipped nominal and the record in ``experts_summary``."""
+    records = shipped_records(experts_summary)
+    working, broken = working_experts(experts_dir, names, nominal_dir=nominal_dir, records=records)
+    jobs = [(str(library_path), str(experts_dir), str(out_dir), name, config, None if nominal_dir is None else str(nominal_dir), records.get(name))
+            for name in working]
     run_jobs(_job, jobs, workers=workers, desc="rollouts", unit="expert", progress=progress)
     return working, broken

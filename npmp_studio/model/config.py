@@ -44,6 +44,10 @@ class TrainConfig:
     dagger: bool = False
     """Also train on a model's own one-shot runs labelled by the experts (``dagger/`` of the
     dataset, written by ``npmp-studio dagger``). BC only."""
+    dagger_fraction: float | None = None
+    """With ``dagger``: the share of each batch's subsequences drawn from the DAgger rows
+    (DAgger's usual even mix is 0.5); None: in proportion to their rows (~12% for 20 runs a
+    clip beside 100 rollouts)."""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

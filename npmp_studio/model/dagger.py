@@ -39,6 +39,11 @@ class DaggerConfig:
     """Closed-loop runs of the model per clip."""
     noise_std: float = 0.05
     """Action noise on the model's actions (wider coverage of the states around its own runs)."""
+    expert_mix: float = 0.0
+    """beta of DAgger's mixture: the run executes beta x the expert's law + (1 - beta) x the
+    model (then the noise). 0: the model alone (the first DAgger); near 1 the runs stay near the
+    expert's states and reach the whole clip, so a model that falls early still gets labels
+    along all of it (the latent optimisation's labelling runs measured this, issue 5)."""
     random_start_fraction: float = 0.5
     """Share of runs that start on the expert's nominal state at a random step (the model falls
     early on many clips; these cover the rest of the clip); the others start as one-shot
@@ -56,6 +61,7 @@ def dagger_rollouts(model: NPMP, reference: ReferenceTrajectory, expert: Expert,
     def model_step(env, t: int, proprio: np.ndarray, _ref: np.ndarray, rng: np.random.Generator):
         label = expert.policy.action(env.model, env.data, t)
         action = model.decode(torch.from_numpy(proprio)[None], latents[t : t + 1])[0].numpy()
+        action = config.expert_mix * label + (1.0 - config.expert_mix) * action
         return features[t], label, np.clip(action + config.noise_std * rng.standard_normal(action.shape), -1.0, 1.0)
 
     def start(env, step: int) -> None:
@@ -68,37 +74,47 @@ def dagger_rollouts(model: NPMP, reference: ReferenceTrajectory, expert: Expert,
                             seed=config.seed, step_rule=model_step, start=start)
 
 
-def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,
-                 names: list[str] | None = None, config: DaggerConfig = DaggerConfig(), progress: bool = True) -> list[str]:
-    """``dagger/<clip>.h5`` for every clip with BC data in ``dataset_dir`` (or ``names``);
-    a file of the same model, expert and settings is kept. Returns the clips written or kept."""
-    from tqdm import tqdm
-
+def _dagger_job(job) -> None:
+    """One clip's DAgger file (a worker process: loads the model itself)."""
     from npmp_studio.clips.library import ClipLibrary
-    from npmp_studio.datasets.stage import FORMAT_BC, _current, _expert_key, _file_digest, _write_h5
-    from npmp_studio.experts.stage import load_expert
-    from npmp_studio.model.data import dataset_clips
+    from npmp_studio.datasets.stage import FORMAT_BC, _current, _resolve_expert, _write_h5
     from npmp_studio.model.train import load_model
 
+    model_path, library_path, experts_dir, nominal_dir, path, name, record, config, settings = job
+    expert, key = _resolve_expert(Path(experts_dir), None if nominal_dir is None else Path(nominal_dir), name, record)
+    if _current(Path(path), key, settings):
+        return
+    torch.set_num_threads(1)  # one worker a core
     model, _, _ = load_model(model_path)
+    reference = ClipLibrary(library_path).load(name)
+    rollouts = dagger_rollouts(model, reference, expert, config)
+    arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
+    arrays["reference"] = arrays["reference"].astype(np.float16)
+    attrs = {"clip": name, "split": reference.info.split, "category": reference.info.category, "expert_key": key,
+             "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s, "format": FORMAT_BC,
+             "config": settings, "dagger_of": str(model_path)}
+    _write_h5(Path(path), attrs, arrays)
+
+
+def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,
+                 names: list[str] | None = None, config: DaggerConfig = DaggerConfig(), progress: bool = True,
+                 nominal_dir: str | Path | None = None, experts_summary: str | Path | None = None, workers: int = 1) -> list[str]:
+    """``dagger/<clip>.h5`` for every clip with BC data in ``dataset_dir`` (or ``names``);
+    a file of the same model, expert and settings is kept. Returns the clips written or kept.
+    Experts as the datasets stage finds them (``nominal_dir``: the shipped nominals for clips
+    without a run in ``experts_dir``)."""
+    from npmp_studio.datasets.stage import _file_digest, shipped_records
+    from npmp_studio.model.data import dataset_clips
+    from npmp_studio.parallel import run_jobs
+
+    if not Path(model_path).is_file():
+        raise FileNotFoundError(f"{model_path}: no such model")
     model_id = _file_digest(Path(model_path))[:12]  # data of another model is made again
-    library = ClipLibrary(library_path)
     names = list(names) if names else dataset_clips(dataset_dir, None)
     out = Path(dataset_dir) / "dagger"
     settings = json.dumps({**asdict(config), "model": model_id}, sort_keys=True)
-    done = []
-    for name in tqdm(names, desc="dagger", unit="clip", disable=not progress):
-        path = out / f"{name}.h5"
-        key = _expert_key(Path(experts_dir), name)
-        if not _current(path, key, settings):
-            reference = library.load(name)
-            expert = load_expert(experts_dir, name)
-            rollouts = dagger_rollouts(model, reference, expert, config)
-            arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
-            arrays["reference"] = arrays["reference"].astype(np.float16)
-            attrs = {"clip": name, "split": reference.info.split, "category": reference.info.category, "expert_key": key,
-                     "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s, "format": FORMAT_BC,
-                     "config": settings, "dagger_of": str(model_path)}
-            _write_h5(path, attrs, arrays)
-        done.append(name)
-    return done
+    records = shipped_records(experts_summary)
+    jobs = [(str(model_path), str(library_path), str(experts_dir), None if nominal_dir is None else str(nominal_dir),
+             str(out / f"{name}.h5"), name, records.get(name), config, settings) for name in names]
+    run_jobs(_dagger_job, jobs, workers=workers, desc="dagger", unit="clip", progress=progress)
+    return names

@@ -62,17 +62,34 @@ class BCData:
     target: torch.Tensor
     starts: np.ndarray
     """Indices where a subsequence of the configured length may start."""
+    dagger_starts: np.ndarray | None = None
+    """The starts that lie in DAgger rows (a part of ``starts``)."""
+    other_starts: np.ndarray | None = None
+    """The rest of ``starts`` (the experts' rollouts)."""
+    dagger_fraction: float | None = None
+    """Share of each batch drawn from ``dagger_starts``; None: uniform over ``starts``."""
 
     def batch(self, size: int, length: int, rng: np.random.Generator):
-        first = self.starts[rng.integers(0, len(self.starts), size)]
+        first = self.window_starts(size, rng)
         index = torch.as_tensor(first[:, None] + np.arange(length)[None, :])
         return self.proprio[index], self.reference[index], self.target[index]
 
+    def window_starts(self, size: int, rng: np.random.Generator) -> np.ndarray:
+        """The first rows of ``size`` subsequences."""
+        if self.dagger_fraction is None or self.dagger_starts is None or self.other_starts is None:
+            return self.starts[rng.integers(0, len(self.starts), size)]
+        from_dagger = int(round(size * self.dagger_fraction))
+        return np.concatenate([self.dagger_starts[rng.integers(0, len(self.dagger_starts), from_dagger)],
+                               self.other_starts[rng.integers(0, len(self.other_starts), size - from_dagger)]])
 
-def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False) -> BCData:
+
+def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False,
+            dagger_fraction: float | None = None) -> BCData:
     """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies; with ``dagger``,
-    the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`)."""
+    the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`, a share
+    ``dagger_fraction`` of each batch if given)."""
     proprio, reference, target, starts, offset = [], [], [], [], 0
+    dagger_starts, other_starts = [], []
     paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror, dagger) for clip in clips]
     for path in paths:
         clip = path.stem
@@ -89,11 +106,16 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
             for start, count in zip(f["episode_start"][:], f["episode_length"][:]):
                 if count >= length:
                     starts.append(offset + start + np.arange(count - length + 1))
+                    (dagger_starts if path.parent.name == "dagger" else other_starts).append(starts[-1])
             offset += len(f["proprio"])
     if not starts:
         raise ValueError(f"{dataset_dir}: no episode of {length} steps in clips {clips}")
+    if dagger_fraction is not None and not 0.0 <= dagger_fraction < 1.0:
+        raise ValueError(f"dagger_fraction must be in [0, 1), got {dagger_fraction}")
     return BCData(torch.from_numpy(np.concatenate(proprio)), torch.from_numpy(np.concatenate(reference)),
-                  torch.from_numpy(np.concatenate(target)), np.concatenate(starts))
+                  torch.from_numpy(np.concatenate(target)), np.concatenate(starts),
+                  *((np.concatenate(dagger_starts), np.concatenate(other_starts), dagger_fraction)
+                    if dagger and dagger_fraction is not None and dagger_starts and other_starts else ()))
 
 
 @dataclass
