@@ -302,6 +302,7 @@ def train(
     mirror: bool | None = None,
     dagger: bool | None = None,
     dagger_fraction: float | None = None,
+    balance_clips: bool | None = None,
     init_from: Path | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
@@ -324,6 +325,8 @@ def train(
             ``npmp-studio dagger``; default: the config's).
         dagger_fraction: With --dagger, the share of each batch drawn from the DAgger rows, in
             [0, 1) (default: the config's; none: in proportion to the rows).
+        balance_clips: Draw each subsequence's clip uniformly, then a window in it (default:
+            the config's; off: uniformly over all windows).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
     """
@@ -348,7 +351,8 @@ def train(
         if alpha is not None:
             model = dataclasses.replace(model, alpha=alpha)
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
-                                       "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction}.items() if v is not None}
+                                       "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
+                                       "balance_clips": balance_clips}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)

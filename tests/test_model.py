@@ -101,6 +101,23 @@ def test_tiny_training_lowers_the_loss_resumes_and_imitates_better_than_untraine
     assert scores[1] > scores[0] + 0.05, scores
 
 
+def test_balanced_sampling_draws_each_clip_equally_however_many_windows_it_has(two_clip_dataset):
+    from npmp_studio.model.data import load_bc
+
+    clips = ["cmu_007_08", "deepmimic_jog"]
+    each = [load_bc(two_clip_dataset, [clip], 10).starts for clip in clips]
+    uniform, balanced = load_bc(two_clip_dataset, clips, 10), load_bc(two_clip_dataset, clips, 10, balance_clips=True)
+    walk_rows = len(load_bc(two_clip_dataset, clips[:1], 10).proprio)  # the walk's rows come first
+    counts = [len(e) for e in each]
+    assert max(counts) > 1.5 * min(counts)  # the clips differ in windows, so the two samplers differ
+    for data, expected in ((uniform, counts[0] / sum(counts)), (balanced, 0.5)):
+        share = (data.window_starts(4000, np.random.default_rng(1)) < walk_rows).mean()
+        assert abs(share - expected) < 0.04, (share, expected)
+    assert set(balanced.window_starts(500, np.random.default_rng(2))) <= set(uniform.starts)
+    with pytest.raises(ValueError, match="do not combine"):
+        load_bc(two_clip_dataset, clips, 10, balance_clips=True, dagger_fraction=0.5)
+
+
 # --- DAgger: the model's own runs, labelled by the expert ---------------------------------------
 
 

@@ -44,6 +44,9 @@ class TrainConfig:
     dagger: bool = False
     """Also train on a model's own one-shot runs labelled by the experts (``dagger/`` of the
     dataset, written by ``npmp-studio dagger``). BC only."""
+    balance_clips: bool = False
+    """Draw each subsequence from a clip chosen uniformly (then a window in it), not uniformly
+    over all windows: a clip whose expert falls often has short rollouts and so fewer windows."""
     dagger_fraction: float | None = None
     """With ``dagger``: the share of each batch's subsequences drawn from the DAgger rows
     (DAgger's usual even mix is 0.5); None: in proportion to their rows (~12% for 20 runs a

@@ -68,6 +68,8 @@ class BCData:
     """The rest of ``starts`` (the experts' rollouts)."""
     dagger_fraction: float | None = None
     """Share of each batch drawn from ``dagger_starts``; None: uniform over ``starts``."""
+    clip_starts: list[np.ndarray] | None = None
+    """Per clip, its starts: given, a window's clip is drawn uniformly first (``balance_clips``)."""
 
     def batch(self, size: int, length: int, rng: np.random.Generator):
         first = self.window_starts(size, rng)
@@ -76,6 +78,9 @@ class BCData:
 
     def window_starts(self, size: int, rng: np.random.Generator) -> np.ndarray:
         """The first rows of ``size`` subsequences."""
+        if self.clip_starts is not None:
+            clips = rng.integers(0, len(self.clip_starts), size)
+            return np.array([self.clip_starts[c][rng.integers(0, len(self.clip_starts[c]))] for c in clips])
         if self.dagger_fraction is None or self.dagger_starts is None or self.other_starts is None:
             return self.starts[rng.integers(0, len(self.starts), size)]
         from_dagger = int(round(size * self.dagger_fraction))
@@ -84,11 +89,14 @@ class BCData:
 
 
 def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False,
-            dagger_fraction: float | None = None) -> BCData:
+            dagger_fraction: float | None = None, balance_clips: bool = False) -> BCData:
     """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies; with ``dagger``,
     the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`, a share
-    ``dagger_fraction`` of each batch if given)."""
+    ``dagger_fraction`` of each batch if given; ``balance_clips``: windows drawn clip by clip)."""
+    if balance_clips and dagger_fraction is not None:
+        raise ValueError("balance_clips and dagger_fraction do not combine (both choose where a window comes from)")
     proprio, reference, target, starts, offset = [], [], [], [], 0
+    by_clip: dict[str, list[np.ndarray]] = {}
     dagger_starts, other_starts = [], []
     paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror, dagger) for clip in clips]
     for path in paths:
@@ -107,15 +115,19 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
                 if count >= length:
                     starts.append(offset + start + np.arange(count - length + 1))
                     (dagger_starts if path.parent.name == "dagger" else other_starts).append(starts[-1])
+                    by_clip.setdefault(clip, []).append(starts[-1])
             offset += len(f["proprio"])
     if not starts:
         raise ValueError(f"{dataset_dir}: no episode of {length} steps in clips {clips}")
     if dagger_fraction is not None and not 0.0 <= dagger_fraction < 1.0:
         raise ValueError(f"dagger_fraction must be in [0, 1), got {dagger_fraction}")
-    return BCData(torch.from_numpy(np.concatenate(proprio)), torch.from_numpy(np.concatenate(reference)),
+    data = BCData(torch.from_numpy(np.concatenate(proprio)), torch.from_numpy(np.concatenate(reference)),
                   torch.from_numpy(np.concatenate(target)), np.concatenate(starts),
                   *((np.concatenate(dagger_starts), np.concatenate(other_starts), dagger_fraction)
                     if dagger and dagger_fraction is not None and dagger_starts and other_starts else ()))
+    if balance_clips:
+        data.clip_starts = [np.concatenate(parts) for parts in by_clip.values()]
+    return data
 
 
 @dataclass

@@ -85,7 +85,7 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     if not clips:
         raise ValueError(f"{dataset_dir}: no training clips with rollouts")
     length = config.sequence_length
-    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction)
+    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction, config.balance_clips)
     digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
