@@ -96,7 +96,7 @@ def model_training_clips(model_path: str | Path) -> tuple[str, ...]:
     if card.is_file():
         return tuple(json.loads(card.read_text()).get("training_clips", ()))
     _, config, meta = load_model(model_path)
-    return tuple(meta.get("training_clips", config.clips))
+    return tuple(meta.get("clips") or meta.get("training_clips") or config.clips)  # a run's meta says "clips"
 
 
 def decoder_id(model_path: str | Path) -> str:
