@@ -27,7 +27,7 @@ def test_drive_mode_runs_the_policy_and_a_floor_click_moves_the_target(model_app
         assert session.drive is not None
         page.get_by_text("Drive (high-level policy)", exact=True).click()  # open the folder
         page.get_by_role("button", name="Start driving").click()
-        wait_for(lambda: session.drive.last_frame is not None, "the first driven step", timeout_s=30)
+        wait_for(lambda: session.drive.last_frame is not None, "the first driven step", timeout_s=90)  # loads the policy and decoder; slower beside other jobs
         first = session.drive.last_frame.qpos.copy()
         wait_for(lambda: not np.allclose(session.drive.last_frame.qpos, first), "the humanoid to move", timeout_s=30)
         assert not session.playback.playing  # driving paused the clip's playback

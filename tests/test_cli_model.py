@@ -18,7 +18,8 @@ def _data():
 
 @pytest.mark.parametrize("argv, message", [
     (["rollouts", "--rollouts", "0"], "--rollouts must be at least 1"),
-    (["rollouts", "--experts-dir", "/nonexistent", "--clip", "cmu_007_08"], "no fitted expert"),
+    (["rollouts", "--experts-dir", "/nonexistent", "--nominals", "None", "--clip", "cmu_007_08"], "no expert for ['cmu_007_08']"),
+    (["rollouts", "--experts-dir", "/nonexistent", "--clip", "no_such_clip"], "no expert for ['no_such_clip']"),
     (["train", "--steps", "0", "--dataset", "/nonexistent"], "--steps must be at least 1"),
     (["train", "--alpha", "1.5"], "--alpha must be in [0, 1)"),
     (["train", "--config", "/nonexistent.json"], "no such configuration file"),
