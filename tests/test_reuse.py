@@ -132,6 +132,29 @@ def test_short_sac_run_writes_a_policy_equal_to_its_actor(tmp_path):
     from npmp_studio.reuse.train import decoder_id
 
     assert meta["decoder"] == decoder_id(DEFAULT_MODEL)
+    # Trained through a run's copy of the shipped decoder: shipped pointing at models/npmp.pt;
+    # through another decoder: refused.
+    import dataclasses
+    import shutil
+
+    from npmp_studio.reuse.train import write_policy
+
+    run_model = tmp_path / "run_model.pt"
+    shutil.copyfile(DEFAULT_MODEL, run_model)
+    payload = torch.load(tmp_path / "policy.pt", weights_only=True)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    write_policy(elsewhere / "policy.pt", payload["state_dict"], tuple(payload["sizes"]),
+                 dataclasses.replace(config, model=str(run_model)), {"steps": 160})
+    stored = json.loads(torch.load(ship_policy(elsewhere, tmp_path / "hl2.pt"), weights_only=True)["config"])
+    assert stored["model"] == "models/npmp.pt"
+    other = torch.load(run_model, weights_only=True)
+    other["meta"] = json.dumps({**json.loads(other["meta"]), "data_hash": "another"})
+    torch.save(other, run_model)
+    write_policy(elsewhere / "policy.pt", payload["state_dict"], tuple(payload["sizes"]),
+                 dataclasses.replace(config, model=str(run_model)), {"steps": 160})
+    with pytest.raises(ValueError, match="ship that model first"):
+        ship_policy(elsewhere, tmp_path / "hl3.pt")
 
 
 def test_load_policy_names_the_bad_file(tmp_path):

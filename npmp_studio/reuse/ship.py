@@ -7,13 +7,14 @@ the decoder it was trained through, so the app refuses it if ``models/npmp.pt`` 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import torch
 
-from npmp_studio.facade import DEFAULT_HL_POLICIES
+from npmp_studio.facade import DEFAULT_HL_POLICIES, DEFAULT_MODEL
 from npmp_studio.reuse.train import POLICY_FORMAT, ReuseTrainConfig, decoder_id, write_policy
 
 
@@ -27,6 +28,13 @@ def ship_policy(run_dir: str | Path, out: str | Path | None = None) -> Path:
     config = ReuseTrainConfig.from_dict(json.loads(payload["config"]))
     meta = json.loads(payload["meta"])
     meta.setdefault("decoder", decoder_id(config.model))
+    if Path(config.model).resolve() != DEFAULT_MODEL.resolve():
+        # Trained through a run's model.pt: the shipped policy must find the shipped copy of
+        # that decoder, since the run folder is not part of a checkout.
+        if not DEFAULT_MODEL.is_file() or decoder_id(DEFAULT_MODEL) != meta["decoder"]:
+            raise ValueError(f"{source}: trained through {config.model} (decoder {meta['decoder']}), which is not the "
+                             f"shipped {DEFAULT_MODEL}; ship that model first (python -m npmp_studio.model.ship)")
+        config = dataclasses.replace(config, model=str(DEFAULT_MODEL))
     meta["run"] = Path(run_dir).name
     out = Path(out) if out is not None else DEFAULT_HL_POLICIES[config.env.task]
     write_policy(out, payload["state_dict"], tuple(payload["sizes"]), config, meta)
