@@ -303,6 +303,8 @@ def train(
     dagger: bool | None = None,
     dagger_fraction: float | None = None,
     balance_clips: bool | None = None,
+    learning_rate: float | None = None,
+    final_learning_rate: float | None = None,
     init_from: Path | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
@@ -327,6 +329,9 @@ def train(
             [0, 1) (default: the config's; none: in proportion to the rows).
         balance_clips: Draw each subsequence's clip uniformly, then a window in it (default:
             the config's; off: uniformly over all windows).
+        learning_rate: Adam's learning rate (default: the config's).
+        final_learning_rate: Anneal the learning rate along a half cosine to this at the last
+            step (default: the config's; none: constant).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
     """
@@ -352,13 +357,17 @@ def train(
             model = dataclasses.replace(model, alpha=alpha)
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
                                        "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
-                                       "balance_clips": balance_clips}.items() if v is not None}
+                                       "balance_clips": balance_clips, "learning_rate": learning_rate,
+                                       "final_learning_rate": final_learning_rate}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)
         problems = [m for ok, m in ((settings.steps >= 1, "--steps must be at least 1"), (settings.beta >= 0, "--beta must be >= 0"),
                                     (settings.model.latent_size >= 1, "--latent-size must be at least 1"),
-                                    (0 <= settings.model.alpha < 1, "--alpha must be in [0, 1)")) if not ok]
+                                    (0 <= settings.model.alpha < 1, "--alpha must be in [0, 1)"),
+                                    (settings.learning_rate > 0, "--learning-rate must be > 0"),
+                                    (settings.final_learning_rate is None or 0 < settings.final_learning_rate <= settings.learning_rate,
+                                     "--final-learning-rate must be in (0, --learning-rate]")) if not ok]
         if problems:
             raise ValueError("; ".join(problems))
         meta = run_training(settings, dataset, run_dir, init_from=init_from)

@@ -101,6 +101,31 @@ def test_tiny_training_lowers_the_loss_resumes_and_imitates_better_than_untraine
     assert scores[1] > scores[0] + 0.05, scores
 
 
+def test_learning_rate_anneals_along_a_half_cosine_and_training_follows_it(tmp_path, two_clip_dataset):
+    from npmp_studio.model.config import learning_rate_at
+    from npmp_studio.model.train import train
+
+    constant = TrainConfig(learning_rate=3e-4, steps=101)
+    assert {learning_rate_at(constant, step) for step in (0, 50, 100)} == {3e-4}
+    annealed = dataclasses.replace(constant, final_learning_rate=1e-5)
+    rates = [learning_rate_at(annealed, step) for step in range(101)]
+    assert rates[0] == pytest.approx(3e-4) and rates[-1] == pytest.approx(1e-5)
+    assert rates[50] == pytest.approx((3e-4 + 1e-5) / 2)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    for bad in (0.0, 1e-3):
+        with pytest.raises(ValueError, match="final_learning_rate"):
+            TrainConfig.from_dict({"learning_rate": 3e-4, "final_learning_rate": bad})
+
+    torch.set_num_threads(1)
+    config = TrainConfig(model=TINY, batch_size=4, sequence_length=10, learning_rate=1e-3, final_learning_rate=1e-4,
+                         steps=12, checkpoint_every=6, clips=("cmu_007_08",))
+    train(config, two_clip_dataset, tmp_path / "run", progress=False, log_every=1)
+    history = json.loads(torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["history"])
+    # Each logged rate is the one its step was taken with; the last step runs at the final rate.
+    assert [r["learning_rate"] for r in history] == pytest.approx([learning_rate_at(config, r["step"] - 1) for r in history])
+    assert history[-1]["learning_rate"] == pytest.approx(1e-4)
+
+
 def test_balanced_sampling_draws_each_clip_equally_however_many_windows_it_has(two_clip_dataset):
     from npmp_studio.model.data import load_bc
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Literal
@@ -27,6 +28,10 @@ class TrainConfig:
     beta: float = 0.1
     """Weight of the KL term of the ELBO (paper eq. 3)."""
     learning_rate: float = 1e-4
+    final_learning_rate: float | None = None
+    """Decay the learning rate along a half cosine from ``learning_rate`` at the run's first
+    step to this at its last (``steps``); None: constant. Annealing at the end of a run is what
+    lowers the loss most per step once a constant rate has stopped making headway."""
     batch_size: int = 512
     """BC: subsequences per minibatch."""
     sequence_length: int = 30
@@ -63,7 +68,10 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown training settings {sorted(unknown)}")
         rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "model"}
-        return TrainConfig(model=model, **rest)
+        config = TrainConfig(model=model, **rest)
+        if config.final_learning_rate is not None and not 0 < config.final_learning_rate <= config.learning_rate:
+            raise ValueError(f"final_learning_rate must be in (0, learning_rate = {config.learning_rate}], got {config.final_learning_rate}")
+        return config
 
     @staticmethod
     def load(path: str | Path) -> "TrainConfig":
@@ -72,6 +80,15 @@ class TrainConfig:
             return TrainConfig.from_dict(json.loads(path.read_text()))
         except (json.JSONDecodeError, TypeError, ValueError) as error:
             raise ValueError(f"{path}: not a training configuration ({error})") from error
+
+
+def learning_rate_at(config: TrainConfig, step: int) -> float:
+    """The rate of gradient step ``step`` (0-based) of a run; a function of the step alone, so a
+    resumed run follows the same schedule. Extending a run (more ``steps``) stretches it."""
+    if config.final_learning_rate is None or config.steps <= 1:
+        return config.learning_rate
+    progress = min(step, config.steps - 1) / (config.steps - 1)
+    return config.final_learning_rate + 0.5 * (config.learning_rate - config.final_learning_rate) * (1 + math.cos(math.pi * progress))
 
 
 CPU_PRESET = TrainConfig(model=ModelConfig(encoder_hidden=(512, 512), decoder_hidden=(512, 512, 512)), batch_size=64, learning_rate=3e-4)

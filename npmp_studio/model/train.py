@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from npmp_studio.model.config import ModelConfig, TrainConfig
+from npmp_studio.model.config import ModelConfig, TrainConfig, learning_rate_at
 from npmp_studio.model.data import data_hash, dataset_clips, load_bc, load_lfpc
 from npmp_studio.model.networks import NPMP
 
@@ -146,6 +146,8 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
             batch = data.batch(config.lfpc_subsequences, config.lfpc_perturbations, length, rng)
         else:
             batch = data.batch(config.batch_size, length, rng)
+        for group in optimiser.param_groups:
+            group["lr"] = learning_rate_at(config, step)
         proprio, reference, target = (x.to(device) for x in batch)
         loss, parts = model.loss(proprio, reference, target, config.beta)
         optimiser.zero_grad(set_to_none=True)
@@ -155,7 +157,8 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
         elapsed += time.perf_counter() - started
         bar.update(1)
         if step % log_every == 0 or step == config.steps:
-            record = {"step": step, "loss": round(loss.item(), 4), **{k: round(v, 5) for k, v in parts.items()}}
+            record = {"step": step, "loss": round(loss.item(), 4), **{k: round(v, 5) for k, v in parts.items()},
+                      "learning_rate": optimiser.param_groups[0]["lr"]}
             history.append(record)
             bar.set_postfix(loss=f"{record['loss']:.2f}", mse=f"{parts['mse']:.4f}", kl=f"{parts['kl']:.2f}")
             if writer is not None:
