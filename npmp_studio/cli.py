@@ -305,6 +305,8 @@ def train(
     balance_clips: bool | None = None,
     learning_rate: float | None = None,
     final_learning_rate: float | None = None,
+    encoder_input: Literal["rollout", "clip"] | None = None,
+    library: Path = DEFAULT_REFERENCES,
     init_from: Path | None = None,
 ) -> int:
     """Train the NPMP offline on the expert datasets (resumes a killed run in RUN_DIR).
@@ -332,6 +334,10 @@ def train(
         learning_rate: Adam's learning rate (default: the config's).
         final_learning_rate: Anneal the learning rate along a half cosine to this at the last
             step (default: the config's; none: constant).
+        encoder_input: What the encoder is trained on: the rollouts' logged reference features
+            (rollout) or the clip's frames on themselves, as one-shot imitation feeds it (clip;
+            default: the config's).
+        library: References library of the training clips (read with --encoder-input clip).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
     """
@@ -358,7 +364,7 @@ def train(
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
                                        "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
                                        "balance_clips": balance_clips, "learning_rate": learning_rate,
-                                       "final_learning_rate": final_learning_rate}.items() if v is not None}
+                                       "final_learning_rate": final_learning_rate, "encoder_input": encoder_input}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)
@@ -370,7 +376,7 @@ def train(
                                      "--final-learning-rate must be in (0, --learning-rate]")) if not ok]
         if problems:
             raise ValueError("; ".join(problems))
-        meta = run_training(settings, dataset, run_dir, init_from=init_from)
+        meta = run_training(settings, dataset, run_dir, init_from=init_from, library=library)
     except (ValueError, FileNotFoundError) as error:
         print(f"npmp-studio train: {error}", file=sys.stderr)
         return 2

@@ -251,3 +251,42 @@ def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_d
     with pytest.raises(ValueError, match="another shape"):
         train(dataclasses.replace(zero, model=dataclasses.replace(TINY, latent_size=TINY.latent_size + 1)), dataset,
               tmp_path / "other", progress=False, init_from=tmp_path / "run" / "model.pt")
+
+
+def test_clip_encoder_input_feeds_the_encoder_what_one_shot_imitation_feeds_it(tmp_path, two_clip_dataset):
+    import h5py
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.model.data import clip_frame_features, load_bc
+    from npmp_studio.model.imitation import make_env, reference_on_itself
+    from npmp_studio.model.train import load_model, train
+
+    clips = ["cmu_007_08", "deepmimic_jog"]
+    features = clip_frame_features(DEFAULT_REFERENCES, clips)
+    expected = reference_on_itself(make_env(ClipLibrary(DEFAULT_REFERENCES).load("cmu_007_08")))
+    np.testing.assert_array_equal(features["cmu_007_08"], expected)
+    logged, fed = load_bc(two_clip_dataset, clips, 10), load_bc(two_clip_dataset, clips, 10, clip_features=features)
+    # The same rows, actions and windows; only the encoder's input differs, row by row the clip's own frame.
+    torch.testing.assert_close(fed.proprio, logged.proprio, rtol=0, atol=0)
+    torch.testing.assert_close(fed.target, logged.target, rtol=0, atol=0)
+    np.testing.assert_array_equal(fed.starts, logged.starts)
+    with h5py.File(two_clip_dataset / "bc" / "cmu_007_08.h5") as f:
+        steps = f["time_step"][:]
+    np.testing.assert_allclose(fed.reference[: len(steps)].numpy(), expected[steps], rtol=0, atol=0)
+    rows_off_the_clip = (fed.reference[: len(steps)] - logged.reference[: len(steps)]).abs().amax(-1) > 1e-2
+    assert rows_off_the_clip.float().mean() > 0.5  # the noisy rollouts leave the frames they track
+
+    config = TrainConfig(model=TINY, batch_size=4, sequence_length=10, steps=2, clips=tuple(clips), mirror=False, encoder_input="clip")
+    with pytest.raises(ValueError, match="library"):
+        train(config, two_clip_dataset, tmp_path / "no_library", progress=False)
+    with pytest.raises(ValueError, match="no clip"):
+        clip_frame_features(DEFAULT_REFERENCES, ["not_a_clip"])
+    with pytest.raises(ValueError, match="mirror"):
+        load_bc(two_clip_dataset, clips, 10, mirror=True, clip_features=features)
+    with pytest.raises(ValueError, match="encoder_input"):
+        TrainConfig.from_dict({"encoder_input": "future"})
+    meta = train(config, two_clip_dataset, tmp_path / "run", progress=False, library=DEFAULT_REFERENCES)
+    plain = train(dataclasses.replace(config, encoder_input="rollout"), two_clip_dataset, tmp_path / "plain", progress=False)
+    assert meta["data_hash"] != plain["data_hash"]  # the library's frames are part of what it was trained on
+    assert load_model(tmp_path / "run" / "model.pt")[1].encoder_input == "clip"

@@ -57,6 +57,15 @@ class TrainConfig:
     (DAgger's usual even mix is 0.5); None: in proportion to their rows (~12% for 20 runs a
     clip beside 100 rollouts)."""
 
+    encoder_input: Literal["rollout", "clip"] = "rollout"
+    """What the encoder is trained on for the BC rollouts' steps: ``rollout``, the reference
+    features relative to the rollout's own body (what the datasets log); ``clip``, those of the
+    clip's frame placed on itself at the same clip step, which is exactly what one-shot
+    imitation feeds the encoder (``model.imitation.reference_on_itself``). With ``clip`` the
+    latents the decoder is trained under are the ones it runs under, and the feedback that
+    returns a perturbed body to the clip has to come from the proprioception, as the experts'
+    does. DAgger rows are logged this way already."""
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
 
@@ -69,6 +78,8 @@ class TrainConfig:
             raise ValueError(f"unknown training settings {sorted(unknown)}")
         rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "model"}
         config = TrainConfig(model=model, **rest)
+        if config.encoder_input not in ("rollout", "clip"):
+            raise ValueError(f"encoder_input must be 'rollout' or 'clip', got {config.encoder_input!r}")
         if config.final_learning_rate is not None and not 0 < config.final_learning_rate <= config.learning_rate:
             raise ValueError(f"final_learning_rate must be in (0, learning_rate = {config.learning_rate}], got {config.final_learning_rate}")
         return config

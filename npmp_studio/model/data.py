@@ -55,6 +55,29 @@ def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror:
     return digest.hexdigest()
 
 
+def clip_frame_features(library_path: str | Path, clips: list[str]) -> dict[str, np.ndarray]:
+    """Per clip, (last_step, R) the reference features of its frames placed on themselves:
+    what one-shot imitation's encoder sees at each clip step (``TrainConfig.encoder_input``)."""
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.model.imitation import make_env, reference_on_itself
+
+    if not Path(library_path).is_file():
+        raise FileNotFoundError(f"{library_path}: no such clip library (encoder_input 'clip' needs the clips' references)")
+    library = ClipLibrary(library_path)
+    missing = sorted(set(clips) - set(library.names()))
+    if missing:
+        raise ValueError(f"{library_path}: has no clip {missing[:5]} of the training data (encoder_input 'clip')")
+    return {clip: reference_on_itself(make_env(library.load(clip))) for clip in clips}
+
+
+def features_digest(features: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha1()
+    for clip in sorted(features):
+        digest.update(clip.encode())
+        digest.update(np.ascontiguousarray(features[clip], dtype=np.float32).tobytes())
+    return digest.hexdigest()
+
+
 @dataclass
 class BCData:
     proprio: torch.Tensor
@@ -89,10 +112,13 @@ class BCData:
 
 
 def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False,
-            dagger_fraction: float | None = None, balance_clips: bool = False) -> BCData:
+            dagger_fraction: float | None = None, balance_clips: bool = False,
+            clip_features: dict[str, np.ndarray] | None = None) -> BCData:
     """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies; with ``dagger``,
     the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`, a share
-    ``dagger_fraction`` of each batch if given; ``balance_clips``: windows drawn clip by clip)."""
+    ``dagger_fraction`` of each batch if given; ``balance_clips``: windows drawn clip by clip).
+    ``clip_features`` (:func:`clip_frame_features`): the encoder's input of every rollout step is
+    its clip's frame on itself at the step's clip step, not the logged features."""
     if balance_clips and dagger_fraction is not None:
         raise ValueError("balance_clips and dagger_fraction do not combine (both choose where a window comes from)")
     proprio, reference, target, starts, offset = [], [], [], [], 0
@@ -109,7 +135,15 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
             raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first{hint})")
         with _open(path, FORMAT_BC) as f:
             proprio.append(f["proprio"][:])
-            reference.append(f["reference"][:].astype(np.float32))
+            if clip_features is not None and path.parent.name == "bc":
+                table, steps = clip_features[clip], f["time_step"][:]
+                if len(steps) and steps.max() >= len(table):
+                    raise ValueError(f"{path}: clip step {int(steps.max())} beyond the clip's {len(table)} frames in the library")
+                reference.append(table[steps].astype(np.float32))
+            elif clip_features is not None and path.parent.name == "bc_mirrored":
+                raise ValueError("encoder_input 'clip' does not combine with mirror (the mirrored clips are not in the library)")
+            else:
+                reference.append(f["reference"][:].astype(np.float32))
             target.append(f["mean_action"][:])
             for start, count in zip(f["episode_start"][:], f["episode_length"][:]):
                 if count >= length:

@@ -8,6 +8,7 @@ A run folder holds ``checkpoint.pt`` (weights, optimiser, RNG states, step: resu
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -20,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from npmp_studio.model.config import ModelConfig, TrainConfig, learning_rate_at
-from npmp_studio.model.data import data_hash, dataset_clips, load_bc, load_lfpc
+from npmp_studio.model.data import clip_frame_features, data_hash, dataset_clips, features_digest, load_bc, load_lfpc
 from npmp_studio.model.networks import NPMP
 
 
@@ -67,11 +68,12 @@ def load_model(path: str | Path) -> tuple[NPMP, TrainConfig, dict]:
 
 
 def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, progress: bool = True,
-          log_every: int = 50, init_from: str | Path | None = None) -> dict:
+          log_every: int = 50, init_from: str | Path | None = None, library: str | Path | None = None) -> dict:
     """Train (or resume) a run; returns the final ``meta`` (steps, losses, time, data hash).
 
     ``init_from``: a ``model.pt`` whose weights (and input normalisation) a new run starts
-    from, e.g. to go on training a shipped model on more data (DAgger); a resumed run ignores it."""
+    from, e.g. to go on training a shipped model on more data (DAgger); a resumed run ignores it.
+    ``library``: the clips' references library, needed for ``encoder_input`` ``clip``."""
     run_dir, dataset_dir = Path(run_dir), Path(dataset_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_path, checkpoint_path = run_dir / "config.json", run_dir / "checkpoint.pt"
@@ -85,8 +87,16 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     if not clips:
         raise ValueError(f"{dataset_dir}: no training clips with rollouts")
     length = config.sequence_length
-    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction, config.balance_clips)
+    clip_features = None
+    if config.encoder_input == "clip" and config.objective == "bc":
+        if library is None:
+            raise ValueError("encoder_input 'clip' needs the clips' references library (train --library)")
+        clip_features = clip_frame_features(library, clips)
+    data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(
+        dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction, config.balance_clips, clip_features)
     digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger)
+    if clip_features is not None:  # the encoder's inputs come from the library: part of the data
+        digest = hashlib.sha1((digest + features_digest(clip_features)).encode()).hexdigest()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if config.objective == "lfpc":
