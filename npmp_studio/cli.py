@@ -306,6 +306,7 @@ def train(
     learning_rate: float | None = None,
     final_learning_rate: float | None = None,
     encoder_input: Literal["rollout", "clip"] | None = None,
+    frozen_decoder: bool | None = None,
     library: Path = DEFAULT_REFERENCES,
     init_from: Path | None = None,
 ) -> int:
@@ -337,6 +338,8 @@ def train(
         encoder_input: What the encoder is trained on: the rollouts' logged reference features
             (rollout) or the clip's frames on themselves, as one-shot imitation feeds it (clip;
             default: the config's).
+        frozen_decoder: Train the encoder alone, the decoder's weights kept (from --init-from;
+            default: the config's).
         library: References library of the training clips (read with --encoder-input clip).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
@@ -364,7 +367,7 @@ def train(
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
                                        "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
                                        "balance_clips": balance_clips, "learning_rate": learning_rate,
-                                       "final_learning_rate": final_learning_rate, "encoder_input": encoder_input}.items() if v is not None}
+                                       "final_learning_rate": final_learning_rate, "encoder_input": encoder_input, "frozen_decoder": frozen_decoder}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)

@@ -290,3 +290,21 @@ def test_clip_encoder_input_feeds_the_encoder_what_one_shot_imitation_feeds_it(t
     plain = train(dataclasses.replace(config, encoder_input="rollout"), two_clip_dataset, tmp_path / "plain", progress=False)
     assert meta["data_hash"] != plain["data_hash"]  # the library's frames are part of what it was trained on
     assert load_model(tmp_path / "run" / "model.pt")[1].encoder_input == "clip"
+
+
+def test_frozen_decoder_trains_the_encoder_alone(tmp_path, two_clip_dataset):
+    from npmp_studio.model.train import load_model, train
+
+    torch.set_num_threads(1)
+    clips = ("cmu_007_08", "deepmimic_jog")
+    base = TrainConfig(model=TINY, batch_size=4, sequence_length=10, learning_rate=1e-3, steps=3, clips=clips, mirror=False)
+    train(base, two_clip_dataset, tmp_path / "start", progress=False)
+    frozen = dataclasses.replace(base, frozen_decoder=True, steps=5)
+    with pytest.raises(ValueError, match="init-from"):
+        train(frozen, two_clip_dataset, tmp_path / "no_start", progress=False)
+    train(frozen, two_clip_dataset, tmp_path / "frozen", progress=False, init_from=tmp_path / "start" / "model.pt")
+    start, after = load_model(tmp_path / "start" / "model.pt")[0], load_model(tmp_path / "frozen" / "model.pt")[0]
+    for name, value in start.state_dict().items():
+        if name.startswith("decoder."):
+            torch.testing.assert_close(after.state_dict()[name], value, rtol=0, atol=0)
+    assert any(not torch.equal(after.state_dict()[n], v) for n, v in start.state_dict().items() if n.startswith("encoder."))

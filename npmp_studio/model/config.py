@@ -66,6 +66,12 @@ class TrainConfig:
     returns a perturbed body to the clip has to come from the proprioception, as the experts'
     does. DAgger rows are logged this way already."""
 
+    frozen_decoder: bool = False
+    """Train the encoder alone, the decoder's weights fixed (e.g. those of ``--init-from``): with
+    DAgger rows, the encoder learns the latents under which the decoder, as it is, acts as the
+    experts would at the states it reaches itself (what latent optimisation does per clip,
+    issue 5, amortised), and whatever uses the decoder (the high-level policies) stays valid."""
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
 

@@ -108,7 +108,11 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
     model.reference_norm.fit(sample_r)
     device = _device(config.device)
     model.to(device)
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    if config.frozen_decoder:
+        if init_from is None and not checkpoint_path.is_file():
+            raise ValueError("frozen_decoder keeps the decoder of --init-from: give the model whose decoder to keep")
+        model.decoder.requires_grad_(False)
+    optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
     step, elapsed, history = 0, 0.0, []
     if checkpoint_path.is_file():
         state = torch.load(checkpoint_path, map_location=device, weights_only=True)
