@@ -307,6 +307,7 @@ def train(
     final_learning_rate: float | None = None,
     encoder_input: Literal["rollout", "clip"] | None = None,
     frozen_decoder: bool | None = None,
+    lfpc_weight: float | None = None,
     library: Path = DEFAULT_REFERENCES,
     init_from: Path | None = None,
 ) -> int:
@@ -340,6 +341,8 @@ def train(
             default: the config's).
         frozen_decoder: Train the encoder alone, the decoder's weights kept (from --init-from;
             default: the config's).
+        lfpc_weight: With --objective bc, add this times the LFPC loss on the experts' perturbed
+            nominals to every step (default: the config's; 0: BC alone).
         library: References library of the training clips (read with --encoder-input clip).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps.
@@ -367,7 +370,8 @@ def train(
         overrides = {k: v for k, v in {"objective": objective, "beta": beta, "steps": steps, "seed": seed,
                                        "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
                                        "balance_clips": balance_clips, "learning_rate": learning_rate,
-                                       "final_learning_rate": final_learning_rate, "encoder_input": encoder_input, "frozen_decoder": frozen_decoder}.items() if v is not None}
+                                       "final_learning_rate": final_learning_rate, "encoder_input": encoder_input, "frozen_decoder": frozen_decoder,
+                                       "lfpc_weight": lfpc_weight}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)
@@ -375,6 +379,8 @@ def train(
                                     (settings.model.latent_size >= 1, "--latent-size must be at least 1"),
                                     (0 <= settings.model.alpha < 1, "--alpha must be in [0, 1)"),
                                     (settings.learning_rate > 0, "--learning-rate must be > 0"),
+                                    (settings.lfpc_weight >= 0 and (settings.lfpc_weight == 0 or settings.objective == "bc"),
+                                     "--lfpc-weight must be >= 0, and is for --objective bc"),
                                     (settings.final_learning_rate is None or 0 < settings.final_learning_rate <= settings.learning_rate,
                                      "--final-learning-rate must be in (0, --learning-rate]")) if not ok]
         if problems:

@@ -308,3 +308,23 @@ def test_frozen_decoder_trains_the_encoder_alone(tmp_path, two_clip_dataset):
         if name.startswith("decoder."):
             torch.testing.assert_close(after.state_dict()[name], value, rtol=0, atol=0)
     assert any(not torch.equal(after.state_dict()[n], v) for n, v in start.state_dict().items() if n.startswith("encoder."))
+
+
+def test_lfpc_weight_adds_the_lfpc_loss_to_bc(tmp_path, two_clip_dataset):
+    from npmp_studio.model.train import train
+
+    torch.set_num_threads(1)
+    clips = ("cmu_007_08", "deepmimic_jog")
+    plain = TrainConfig(model=TINY, batch_size=4, sequence_length=10, steps=4, clips=clips, mirror=False,
+                        lfpc_subsequences=2, lfpc_perturbations=2)
+    both = dataclasses.replace(plain, lfpc_weight=0.5)
+    meta_plain = train(plain, two_clip_dataset, tmp_path / "plain", progress=False, log_every=1)
+    meta_both = train(both, two_clip_dataset, tmp_path / "both", progress=False, log_every=1)
+    history = json.loads(torch.load(tmp_path / "both" / "checkpoint.pt", weights_only=True)["history"])
+    assert all(r["lfpc_mse"] > 0 for r in history) and "lfpc_mse" not in meta_plain["final_loss"]
+    # The total is BC's negative beta-ELBO plus the weighted LFPC one.
+    assert all(r["loss"] == pytest.approx(r["nll"] + 0.1 * r["kl"] + 0.5 * r["lfpc_loss"], abs=1e-3) for r in history)
+    assert meta_both["data_hash"] != meta_plain["data_hash"]  # the LFPC copies are read, so hashed
+    for bad in ({"lfpc_weight": -1.0}, {"lfpc_weight": 1.0, "objective": "lfpc"}, {"lfpc_weight": 1.0, "encoder_input": "clip"}):
+        with pytest.raises(ValueError, match="lfpc_weight"):
+            TrainConfig.from_dict(bad)

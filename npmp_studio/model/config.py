@@ -72,6 +72,12 @@ class TrainConfig:
     experts would at the states it reaches itself (what latent optimisation does per clip,
     issue 5, amortised), and whatever uses the decoder (the high-level policies) stays valid."""
 
+    lfpc_weight: float = 0.0
+    """With ``objective`` bc: add this times the LFPC loss (eq. 9, ``lfpc_subsequences`` x
+    ``lfpc_perturbations`` windows of the experts' perturbed nominals, targets a*_t + J_t ds) to
+    every step's BC loss: labels at states beside the rollouts', from the experts' own feedback
+    law. 0: BC alone."""
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
 
@@ -86,6 +92,10 @@ class TrainConfig:
         config = TrainConfig(model=model, **rest)
         if config.encoder_input not in ("rollout", "clip"):
             raise ValueError(f"encoder_input must be 'rollout' or 'clip', got {config.encoder_input!r}")
+        if config.lfpc_weight < 0 or (config.lfpc_weight > 0 and config.objective != "bc"):
+            raise ValueError(f"lfpc_weight must be >= 0 and is for objective 'bc' (got {config.lfpc_weight} with {config.objective!r})")
+        if config.lfpc_weight > 0 and config.encoder_input == "clip":
+            raise ValueError("lfpc_weight does not combine with encoder_input 'clip' (the LFPC copies carry their own features)")
         if config.final_learning_rate is not None and not 0 < config.final_learning_rate <= config.learning_rate:
             raise ValueError(f"final_learning_rate must be in (0, learning_rate = {config.learning_rate}], got {config.final_learning_rate}")
         return config

@@ -35,18 +35,19 @@ def dataset_clips(dataset_dir: str | Path, split: str | None = "train") -> list[
     return names
 
 
-def data_kinds(objective: str, mirror: bool, dagger: bool = False) -> tuple[str, ...]:
-    """The dataset folders a run reads."""
+def data_kinds(objective: str, mirror: bool, dagger: bool = False, lfpc: bool = False) -> tuple[str, ...]:
+    """The dataset folders a run reads (``lfpc``: BC with the LFPC copies beside, ``lfpc_weight``)."""
     if objective == "lfpc":
         return ("bc", "lfpc")
-    return ("bc",) + (("bc_mirrored",) if mirror else ()) + (("dagger",) if dagger else ())
+    return ("bc",) + (("bc_mirrored",) if mirror else ()) + (("dagger",) if dagger else ()) + (("lfpc",) if lfpc else ())
 
 
-def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror: bool = False, dagger: bool = False) -> str:
+def data_hash(dataset_dir: str | Path, clips: list[str], objective: str, mirror: bool = False, dagger: bool = False,
+              lfpc: bool = False) -> str:
     """SHA-1 over the bytes of every file the run reads (which clips, rollouts and experts)."""
     digest = hashlib.sha1(objective.encode())
     for clip in clips:
-        for kind in data_kinds(objective, mirror, dagger):
+        for kind in data_kinds(objective, mirror, dagger, lfpc):
             path = Path(dataset_dir) / kind / f"{clip}.h5"
             digest.update(f"{kind}/{clip}".encode())
             with open(path, "rb") as f:

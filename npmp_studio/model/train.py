@@ -94,7 +94,9 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
         clip_features = clip_frame_features(library, clips)
     data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(
         dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction, config.balance_clips, clip_features)
-    digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger)
+    with_lfpc = config.objective == "bc" and config.lfpc_weight > 0
+    lfpc_data = load_lfpc(dataset_dir, clips, length) if with_lfpc else None
+    digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger, with_lfpc)
     if clip_features is not None:  # the encoder's inputs come from the library: part of the data
         digest = hashlib.sha1((digest + features_digest(clip_features)).encode()).hexdigest()
     torch.manual_seed(config.seed)
@@ -164,6 +166,11 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
             group["lr"] = learning_rate_at(config, step)
         proprio, reference, target = (x.to(device) for x in batch)
         loss, parts = model.loss(proprio, reference, target, config.beta)
+        if lfpc_data is not None:
+            extra = lfpc_data.batch(config.lfpc_subsequences, config.lfpc_perturbations, length, rng)
+            lfpc_loss, lfpc_parts = model.loss(*(x.to(device) for x in extra), config.beta)
+            loss = loss + config.lfpc_weight * lfpc_loss
+            parts["lfpc_mse"], parts["lfpc_loss"] = lfpc_parts["mse"], lfpc_loss.item()
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
