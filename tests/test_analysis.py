@@ -76,6 +76,36 @@ def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_pa
     assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(max(returns), abs=1e-3)
     assert result["after"]["normalized_return"] >= result["before"]["normalized_return"]
     assert result["kept"] == ("one-shot" if max(returns) == returns[0] else "optimised")
+    # More rounds extend fewer: the same first rounds, so the kept run is never worse (what lets a
+    # rerun with more rounds of the clips not yet at 0.80 stand for all of them, docs/RESULTS.md).
+    longer = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),
+                           dataclasses.replace(config, relabel_rounds=3), experts_work_dir=tmp_path)
+    assert longer["round_returns"][: len(returns)] == returns and len(longer["round_returns"]) == 5
+    assert longer["after"]["relative_return"] >= result["after"]["relative_return"]
+
+
+def test_the_report_reruns_chosen_failed_clips_and_summarises_reruns_over_first_records(tmp_path, capsys):
+    import json
+
+    from npmp_studio.analysis import report
+
+    evaluation = tmp_path / "eval.json"
+    evaluation.write_text(json.dumps({"clips": [{"clip": "cmu_007_08", "relative_return": 0.9},
+                                                {"clip": "deepmimic_run", "relative_return": 0.3}]}))
+    with pytest.raises(SystemExit) as refused:
+        report.main([str(evaluation), "--clips", "cmu_007_08"])  # did not fail: nothing to rerun
+    assert refused.value.code == 2 and "not failed clips" in capsys.readouterr().err
+
+    def record(clip, after):
+        return {"clip": clip, "before": {"relative_return": 0.3, "normalized_length": 0.4},
+                "after": {"relative_return": after, "normalized_length": 0.9}, "seconds": 1.0}
+
+    first, rerun = tmp_path / "first.json", tmp_path / "rerun.json"
+    first.write_text(json.dumps({"optimised": [record("a", 0.5), record("b", 0.7), record("c", 0.9)]}))
+    rerun.write_text(json.dumps({"optimised": [record("b", 0.85)]}))
+    assert report.main(["--summarise", str(first), str(rerun)]) == 0
+    out = capsys.readouterr().out
+    assert "on 3 failed clips: median relative return 0.30 -> 0.85; >= 0.80 after: 2" in out
 
 
 def test_labelling_runs_mix_the_experts_action_into_the_decoders(session, tmp_path):

@@ -25,6 +25,7 @@ def _data():
     (["train", "--learning-rate", "1e-4", "--final-learning-rate", "1e-3"], "--final-learning-rate must be in (0, --learning-rate]"),
     (["train", "--lfpc-weight", "-1"], "--lfpc-weight must be >= 0, and is for --objective bc"),
     (["train", "--objective", "lfpc", "--lfpc-weight", "1"], "--lfpc-weight must be >= 0, and is for --objective bc"),
+    (["train", "--drop-before-fall", "-3"], "--drop-before-fall must be >= 0"),
     (["train", "--config", "/nonexistent.json"], "no such configuration file"),
     (["eval", "--model", "/nonexistent.pt"], "no such model file"),
     (["eval", "--clip", "no_such_clip"], "has no clips ['no_such_clip']"),

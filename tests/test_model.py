@@ -328,3 +328,33 @@ def test_lfpc_weight_adds_the_lfpc_loss_to_bc(tmp_path, two_clip_dataset):
     for bad in ({"lfpc_weight": -1.0}, {"lfpc_weight": 1.0, "objective": "lfpc"}, {"lfpc_weight": 1.0, "encoder_input": "clip"}):
         with pytest.raises(ValueError, match="lfpc_weight"):
             TrainConfig.from_dict(bad)
+
+
+def test_drop_before_fall_keeps_windows_out_of_the_last_steps_of_falling_rollouts(tmp_path, two_clip_dataset):
+    import shutil
+
+    import h5py
+
+    from npmp_studio.model.data import load_bc
+
+    # A copy of the walk's rollouts in which every other episode is marked as a fall.
+    dataset = tmp_path / "data"
+    (dataset / "bc").mkdir(parents=True)
+    shutil.copy(two_clip_dataset / "bc" / "cmu_007_08.h5", dataset / "bc" / "cmu_007_08.h5")
+    with h5py.File(dataset / "bc" / "cmu_007_08.h5", "r+") as f:
+        failed = np.arange(len(f["episode_failed"])) % 2 == 0
+        f["episode_failed"][:] = failed
+        begins, lengths = f["episode_start"][:], f["episode_length"][:]
+    length, drop = 10, 4
+    kept, every = load_bc(dataset, ["cmu_007_08"], length, drop_before_fall=drop), load_bc(dataset, ["cmu_007_08"], length)
+    for begin, count, fell in zip(begins, lengths, failed):
+        windows = [s for s in every.starts if begin <= s < begin + count]
+        left = [s for s in kept.starts if begin <= s < begin + count]
+        if fell:  # no window reaches into the last `drop` steps
+            assert all(s + length <= begin + count - drop for s in left)
+            assert len(left) == max(0, len(windows) - drop)
+        else:
+            assert left == windows
+    assert len(kept.starts) < len(every.starts)
+    with pytest.raises(ValueError, match="drop_before_fall"):
+        TrainConfig.from_dict({"drop_before_fall": -1})

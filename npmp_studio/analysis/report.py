@@ -7,7 +7,9 @@ imitations, and splices between clip categories with and without a transition wi
 
 EVAL_JSON: ``npmp-studio eval --json`` of the same model (picks the failed clips). ``--shard K/N``
 optimises every N-th failed clip from the K-th (N processes share the cores); ``--summarise``
-reads the shards' ``--out`` files and prints the optimisation table and medians over all.
+reads the shards' ``--out`` files and prints the optimisation table and medians over all (a clip
+in several files counts once, with the last file's record: a rerun of some clips with more
+rounds, ``--clips``, replaces their first records).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("evaluation", type=Path, nargs="?")
-    parser.add_argument("--summarise", type=Path, nargs="+", default=None, help="shards' --out files to summarise")
+    parser.add_argument("--summarise", type=Path, nargs="+", default=None,
+                        help="shards' --out files to summarise (a clip in several: the last file's record)")
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th failed clip from the K-th")
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--pairs", type=int, default=8, help="splices per category pair")
@@ -38,10 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--clips", nargs="+", default=None,
+                        help="only these of the failed clips, in this order (e.g. a rerun with more rounds of those not yet at 0.80)")
     args = parser.parse_args(argv)
     if args.summarise:
-        optimised = [record for path in args.summarise for record in json.loads(path.read_text())["optimised"]]
-        print(optimisation_table(sorted(optimised, key=lambda record: record["clip"])))
+        by_clip = {record["clip"]: record for path in args.summarise for record in json.loads(path.read_text())["optimised"]}
+        print(optimisation_table([by_clip[clip] for clip in sorted(by_clip)]))
         return 0
     if args.evaluation is None:
         parser.error("EVAL_JSON is required (or --summarise)")
@@ -49,10 +54,16 @@ def main(argv: list[str] | None = None) -> int:
     from npmp_studio.analysis.optimise import OptimiseConfig
 
     config = OptimiseConfig() if args.relabel_rounds is None else OptimiseConfig(relabel_rounds=args.relabel_rounds)
+    records = json.loads(args.evaluation.read_text())["clips"]
+    failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
+    if args.clips is not None:
+        unknown = sorted(set(args.clips) - set(failed))
+        if unknown:
+            parser.error(f"--clips: not failed clips of {args.evaluation}: {', '.join(unknown)}")
+        failed = list(dict.fromkeys(args.clips))  # in the order given: the likeliest first if a run is cut short
+    failed = failed[shard::shards]
     torch.set_num_threads(args.threads)
     session = LatentSession(args.model, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
-    records = json.loads(args.evaluation.read_text())["clips"]
-    failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5][shard::shards]
     optimised = []
     for clip in failed:
         result = session.optimise(clip, config)

@@ -78,6 +78,12 @@ class TrainConfig:
     every step's BC loss: labels at states beside the rollouts', from the experts' own feedback
     law. 0: BC alone."""
 
+    drop_before_fall: int = 0
+    """Leave out the last this many steps of every expert rollout that ended in a fall (BC and
+    mirrored rows, not DAgger's): there the expert's own labels did not keep the walker up, and
+    the student imitates them on the states it reaches before it falls too (docs/RESULTS.md: the
+    student's one-shot length follows its expert's fall rate). 0: every logged step."""
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
 
@@ -96,6 +102,8 @@ class TrainConfig:
             raise ValueError(f"lfpc_weight must be >= 0 and is for objective 'bc' (got {config.lfpc_weight} with {config.objective!r})")
         if config.lfpc_weight > 0 and config.encoder_input == "clip":
             raise ValueError("lfpc_weight does not combine with encoder_input 'clip' (the LFPC copies carry their own features)")
+        if config.drop_before_fall < 0:
+            raise ValueError(f"drop_before_fall must be >= 0, got {config.drop_before_fall}")
         if config.final_learning_rate is not None and not 0 < config.final_learning_rate <= config.learning_rate:
             raise ValueError(f"final_learning_rate must be in (0, learning_rate = {config.learning_rate}], got {config.final_learning_rate}")
         return config
