@@ -168,3 +168,31 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", nominal, work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "selection" / "deepmimic_jog.json").stat().st_mtime_ns == chosen_at
+
+
+def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_default_as_shipped(tmp_path):
+    import dataclasses
+    import json
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.feedback import evaluate
+    from npmp_studio.experts.nominal import find_expert
+    from npmp_studio.experts.tuning import DEFAULT_WEIGHTS, TuningConfig, tune_clip
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
+
+    require_data()
+    # 48 steps; its expert falls in 5% of the reported rollouts at noise 0.1, open loop in all.
+    clip, nominals = "deepmimic_dance_a", DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+    config = TuningConfig(rollouts=4)
+    # A candidate whose control weight makes the gains vanish: nearly open loop, so it falls more.
+    candidates = {"almost_open_loop": dataclasses.replace(DEFAULT_WEIGHTS, control=1e7), "default": DEFAULT_WEIGHTS}
+    result = tune_clip(clip, DEFAULT_REFERENCES, nominals, config, candidates)
+    assert result["selection"]["almost_open_loop"] > result["selection"]["default"]
+    assert result["kept"] == "default" and set(result["reported"]) == {"default"}
+    # The default candidate is the shipped expert's law: its reported numbers are that law's.
+    expert, _ = find_expert(clip, work_dir=tmp_path, nominal_dir=nominals)
+    reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
+    start = np.load(nominals / f"{clip}.npz")["states"].astype(float)[0]
+    shipped = evaluate(reference, expert.policy, expert.policy.controls, start, 0.1, config.rollouts)
+    assert result["reported"]["default"]["0.1"] == {"fall_rate": shipped.fall_rate, "mean_reward": round(shipped.mean_reward, 4)}
+    json.dumps(result)  # a plain record
