@@ -180,9 +180,14 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     from npmp_studio.experts.tuning import DEFAULT_WEIGHTS, TuningConfig, tune_clip
     from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 
+    from npmp_studio.experts.stage import atomic_savez
+
     require_data()
     # 48 steps; its expert falls in 5% of the reported rollouts at noise 0.1, open loop in all.
-    clip, nominals = "deepmimic_dance_a", DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+    # Its nominal without weights of its own (if tuning gave it some), so its law is the default's.
+    clip, nominals = "deepmimic_dance_a", tmp_path / "nominals"
+    with np.load(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz") as shipped_nominal:
+        atomic_savez(nominals / f"{clip}.npz", states=shipped_nominal["states"], controls=shipped_nominal["controls"])
     config = TuningConfig(rollouts=4)
     # A candidate whose control weight makes the gains vanish: nearly open loop, so it falls more.
     candidates = {"almost_open_loop": dataclasses.replace(DEFAULT_WEIGHTS, control=1e7), "default": DEFAULT_WEIGHTS}
@@ -196,3 +201,50 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     shipped = evaluate(reference, expert.policy, expert.policy.controls, start, 0.1, config.rollouts)
     assert result["reported"]["default"]["0.1"] == {"fall_rate": shipped.fall_rate, "mean_reward": round(shipped.mean_reward, 4)}
     json.dumps(result)  # a plain record
+
+
+def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them(tmp_path):
+    import dataclasses
+    import hashlib
+    import json
+    import shutil
+
+    from npmp_studio.experts.feedback import linearise, lqr_gains, sanitise_jacobians
+    from npmp_studio.experts.nominal import find_expert, nominal_digest, nominal_weights
+    from npmp_studio.experts.tuning import CANDIDATES, apply_tuning
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
+
+    require_data()
+    nominals, summary = tmp_path / "experts", tmp_path / "experts.json"
+    nominals.mkdir()
+    tuned, untouched = "deepmimic_run", "deepmimic_jog"  # 21 and 22 steps
+    for clip in (tuned, untouched):
+        shutil.copy(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz", nominals / f"{clip}.npz")
+    summary.write_text(json.dumps([r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r["clip"] in (tuned, untouched)]))
+    before = {clip: (nominals / f"{clip}.npz").read_bytes() for clip in (tuned, untouched)}
+    noise = {"0.05": {"fall_rate": 0.0, "mean_reward": 0.7}, "0.1": {"fall_rate": 0.05, "mean_reward": 0.6}}
+    default_noise = {"0.05": {"fall_rate": 0.1, "mean_reward": 0.6}, "0.1": {"fall_rate": 0.2, "mean_reward": 0.5}}
+
+    def result(clip, kept):
+        weights = dataclasses.asdict(CANDIDATES[kept])
+        reported = {"default": default_noise, **({kept: noise} if kept != "default" else {})}
+        return {"clip": clip, "kept": kept, "weights": weights, "selection": {"default": 0.3, kept: 0.1}, "selection_seed": 1000,
+                "selection_noise": 0.1, "reported": reported}
+
+    assert apply_tuning([result(tuned, "states_x3"), result(untouched, "default")], nominals, summary) == 1
+    assert (nominals / f"{untouched}.npz").read_bytes() == before[untouched]  # a kept default leaves the file alone
+    assert nominal_weights(nominals, untouched) is None
+    assert nominal_weights(nominals, tuned) == CANDIDATES["states_x3"]
+    assert nominal_digest(nominals, tuned) != hashlib.sha1(before[tuned]).hexdigest()  # data keyed anew
+    with np.load(nominals / f"{tuned}.npz") as nominal:
+        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    records = {r["clip"]: r for r in json.loads(summary.read_text())}
+    assert records[tuned]["noise"] == noise and records[tuned]["feedback"]["default_noise"] == default_noise
+    assert records[untouched]["feedback"]["kept"] == "default" and records[untouched]["noise"] != noise
+    # The expert fits its gains with the nominal's weights, not the default ones.
+    expert, source = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals)
+    assert "own weights" in source
+    body = load_humanoid()
+    a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
+    np.testing.assert_allclose(expert.policy.gains, lqr_gains(body, a, b, CANDIDATES["states_x3"]).astype(np.float32), rtol=0, atol=0)
+    assert np.abs(expert.policy.gains - lqr_gains(body, a, b, CANDIDATES["default"])).max() > 1e-3

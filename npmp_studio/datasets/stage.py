@@ -29,7 +29,7 @@ from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.datasets.bc import RolloutConfig, roll_out
 from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
 from npmp_studio.datasets.mirror import mirror_bc
-from npmp_studio.experts.nominal import find_expert, nominal_digest
+from npmp_studio.experts.nominal import find_expert, nominal_digest, nominal_weights
 from npmp_studio.experts.stage import Expert, expert_run_dir, load_expert
 from npmp_studio.parallel import run_jobs
 
@@ -56,8 +56,9 @@ def _in_work_folder(experts_dir: Path, name: str) -> bool:
 
 
 def _resolve_expert(experts_dir: Path, nominal_dir: Path | None, name: str, record: dict | None) -> tuple[Expert, str]:
-    """(expert, key): the work folder's run if it has one, else the shipped nominal's law."""
-    if _in_work_folder(experts_dir, name) or nominal_dir is None:
+    """(expert, key): the work folder's run if it has one (and the shipped nominal carries no
+    weights of its own), else the shipped nominal's law."""
+    if nominal_dir is None or (_in_work_folder(experts_dir, name) and nominal_weights(nominal_dir, name) is None):
         return load_expert(experts_dir, name), _expert_key(experts_dir, name)
     expert, _ = find_expert(name, work_dir=experts_dir, nominal_dir=nominal_dir)
     return Expert(name, record or {"clip": name}, expert.policy), f"nominal-sha1:{nominal_digest(nominal_dir, name)}"

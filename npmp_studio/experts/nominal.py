@@ -6,6 +6,12 @@ read (about 0.15 s per control step on 2 cores). Fitted gains are kept in ``<wor
 folder>/fitted_gains/`` (float32, ~5 MB a 4 s clip, keyed by the nominal file's hash), so a clip
 pays the fit once.
 
+A nominal may carry its own LQR weights (``feedback_weights``, a JSON ``FeedbackConfig``, written
+by :mod:`npmp_studio.experts.tuning` for clips whose expert falls less with other weights): the
+gains are then fitted with those, and the work folder's gains (fitted with the default weights)
+are not used for that clip. The weights are inside the file, so its hash, which keys the cached
+gains and every dataset made with them, changes with them.
+
 Usage::
 
     expert, source = find_expert("deepmimic_walk", work_dir=Path("runs/experts"), nominal_dir=Path("assets/experts"))
@@ -14,6 +20,7 @@ Usage::
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -34,6 +41,20 @@ def nominal_path(nominal_dir: Path, clip: str) -> Path:
     return Path(nominal_dir) / f"{clip}.npz"
 
 
+def nominal_weights(nominal_dir: Path, clip: str) -> FeedbackConfig | None:
+    """The LQR weights the clip's shipped nominal carries (None: none, the default weights; or no nominal)."""
+    path = nominal_path(nominal_dir, clip)
+    if not path.is_file():
+        return None
+    with np.load(path) as nominal:
+        if "feedback_weights" not in nominal.files:
+            return None
+        try:
+            return FeedbackConfig(**json.loads(str(nominal["feedback_weights"])))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: feedback_weights is not a FeedbackConfig ({error})") from error
+
+
 def has_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> bool:
     """Whether ``clip`` has an expert: its gains in the work folder or its shipped nominal."""
     work = Path(work_dir)
@@ -43,10 +64,12 @@ def has_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> bool:
 
 def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert, str]:
     """The expert of ``clip`` and where its gains came from; FileNotFoundError without one."""
-    try:
-        return load_expert(work_dir, clip), "work folder"
-    except FileNotFoundError:
-        pass
+    weights = nominal_weights(nominal_dir, clip)
+    if weights is None:
+        try:
+            return load_expert(work_dir, clip), "work folder"
+        except FileNotFoundError:
+            pass
     path = nominal_path(nominal_dir, clip)
     if not path.is_file():
         raise FileNotFoundError(f"{clip!r} has no expert: no gains under {work_dir} and no nominal {path}")
@@ -55,14 +78,14 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert
     digest = nominal_digest(nominal_dir, clip)
     cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
     gains = _cached_gains(cache, digest, len(controls))
-    source = "fitted along the nominal (cached)"
+    source = "fitted along the nominal (cached)" if weights is None else "fitted along the nominal with its own weights (cached)"
     if gains is None:
         body = load_humanoid()
         a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
         # float32 as stored, so a fresh fit and a cached one give the same law
-        gains = lqr_gains(body, a, b, FeedbackConfig()).astype(np.float32)
+        gains = lqr_gains(body, a, b, weights or FeedbackConfig()).astype(np.float32)
         _store_gains(cache, digest, gains)
-        source = "fitted along the nominal"
+        source = "fitted along the nominal" if weights is None else "fitted along the nominal with its own weights"
     policy = FeedbackPolicy(states[:-1], controls, gains.astype(float))
     return Expert(clip, {"clip": clip}, policy), source
 

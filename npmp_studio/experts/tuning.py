@@ -9,6 +9,15 @@ candidate that falls least there (the default on a tie); the reported numbers ar
 on the reported seeds, for the default and the kept candidate side by side.
 
     python -m npmp_studio.experts.tuning --out runs/tuning/shard0.json [--shard 0/2] [--clips A B ...]
+    python -m npmp_studio.experts.tuning --apply runs/tuning/shard0.json runs/tuning/shard1.json
+
+``--apply`` writes each kept candidate into the shipped expert: the weights into its nominal
+(``assets/experts/<clip>.npz``, ``feedback_weights``; :func:`npmp_studio.experts.nominal.find_expert`
+fits the gains with them) and, in ``assets/experts.json``, the kept law's fall rates as the
+record's ``noise`` with the tuning itself beside them (``feedback``: kept, weights, selection
+fall rates, the default law's fall rates on the reported seeds). A clip that keeps the default
+gets the ``feedback`` entry only. Rerunning the experts stage on a clip writes a new nominal
+without weights (its tuning is then to be run again).
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ import numpy as np
 
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
-from npmp_studio.experts.stage import NOISE_LEVELS, SELECTION_SEED
+from npmp_studio.experts.stage import NOISE_LEVELS, SELECTION_SEED, atomic_savez
 from npmp_studio.humanoid import load_humanoid
 
 DEFAULT_WEIGHTS = FeedbackConfig()
@@ -80,14 +89,55 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
             "seconds": round(time.perf_counter() - started, 1)}
 
 
+def apply_tuning(results: list[dict], nominal_dir: Path, summary_path: Path) -> int:
+    """Write the kept weights into the nominals and the records (see the module's docstring);
+    returns how many nominals now carry weights of their own."""
+    records = json.loads(Path(summary_path).read_text())
+    by_clip = {record["clip"]: record for record in records}
+    changed = 0
+    for result in results:
+        clip, kept = result["clip"], result["kept"]
+        if clip not in by_clip:
+            raise ValueError(f"{summary_path}: no record for tuned clip {clip!r}")
+        path = Path(nominal_dir) / f"{clip}.npz"
+        with np.load(path) as nominal:
+            carried = "feedback_weights" in nominal.files
+            arrays = {name: nominal[name] for name in nominal.files if name != "feedback_weights"}
+        if kept != "default":
+            arrays["feedback_weights"] = np.array(json.dumps(result["weights"], sort_keys=True))
+            changed += 1
+        if kept != "default" or carried:  # a default kept leaves an untuned nominal (and its hash) as it is
+            atomic_savez(path, **arrays)
+        record = by_clip[clip]
+        if kept != "default":
+            record["noise"] = result["reported"][kept]
+        record["feedback"] = {"kept": kept, "weights": result["weights"], "selection_fall_rates": result["selection"],
+                              "selection_seed": result["selection_seed"], "selection_noise": result["selection_noise"],
+                              "default_noise": result["reported"]["default"]}
+    handle, temporary = tempfile.mkstemp(dir=Path(summary_path).parent, suffix=".tmp")
+    with os.fdopen(handle, "w") as stream:
+        json.dump(records, stream, indent=1)
+    os.replace(temporary, summary_path)
+    return changed
+
+
 def main(argv: list[str] | None = None) -> int:
     from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True, help="JSON of the clips done so far (resumed)")
+    parser.add_argument("--out", type=Path, default=None, help="JSON of the clips done so far (resumed)")
+    parser.add_argument("--apply", type=Path, nargs="+", default=None, help="--out files whose kept weights go into the shipped experts")
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
     args = parser.parse_args(argv)
+    nominal_dir = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+    if args.apply:
+        results = [result for path in args.apply for result in json.loads(path.read_text())]
+        changed = apply_tuning(results, nominal_dir, DEFAULT_EXPERTS_SUMMARY)
+        print(f"{len(results)} clips tuned, {changed} keep weights of their own: {nominal_dir}, {DEFAULT_EXPERTS_SUMMARY}")
+        return 0
+    if args.out is None:
+        parser.error("--out is required (or --apply)")
     records = [r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)]
     clips = [r["clip"] for r in records] if args.clips is None else args.clips
     shard, shards = (int(part) for part in args.shard.split("/"))
@@ -96,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in finished:
             continue
-        result = tune_clip(clip, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY.parent / "experts")
+        result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir)
         done.append(result)
         falls = {name: result["reported"][name]["0.1"]["fall_rate"] for name in result["reported"]}
         print(f"{clip}: kept {result['kept']} (falls at 0.1 {falls}; {result['seconds']} s)", flush=True)
