@@ -19,6 +19,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -76,6 +77,8 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert
     with np.load(path) as nominal:
         states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
     digest = nominal_digest(nominal_dir, clip)
+    if weights is not None:  # the file's hash covers them already; said again so no other law's cache can match
+        digest += ":" + json.dumps(dataclasses.asdict(weights), sort_keys=True)
     cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
     gains = _cached_gains(cache, digest, len(controls))
     source = "fitted along the nominal (cached)" if weights is None else "fitted along the nominal with its own weights (cached)"
