@@ -241,6 +241,10 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     records = {r["clip"]: r for r in json.loads(summary.read_text())}
     assert records[tuned]["noise"] == noise and records[tuned]["feedback"]["default_noise"] == default_noise
     assert records[untouched]["feedback"]["kept"] == "default" and records[untouched]["noise"] != noise
+    from npmp_studio.experts.quality import quality_markdown
+
+    table = quality_markdown(list(records.values()))
+    assert "| states_x3 (10% / 20%) |" in table and table.count("| default |") == 1  # the kept weights, the default's falls
     # The expert fits its gains with the nominal's weights, not the default ones.
     expert, source = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals)
     assert "own weights" in source

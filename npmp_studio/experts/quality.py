@@ -22,11 +22,23 @@ def settings_kept(record: dict) -> str:
     return f"body positions {record['mpc_settings']['body_positions']:g} (selection-seed falls at 0.05 / 0.1, per weight: {tried})"
 
 
+def weights_kept(record: dict) -> str:
+    """The feedback law's LQR weights the clip keeps (``npmp_studio.experts.tuning``) and, where
+    they are not the default, the default law's falls on the same reported seeds."""
+    feedback = record.get("feedback")
+    if feedback is None:
+        return "default (not tuned)"
+    if feedback["kept"] == "default":
+        return "default"
+    base = feedback["default_noise"]
+    return f"{feedback['kept']} ({base['0.05']['fall_rate']:.0%} / {base['0.1']['fall_rate']:.0%})"
+
+
 def quality_markdown(records: list[dict]) -> str:
     lines = [
         "| clip | category | normalised length (MPC, no noise) | mean comic reward | fall rate / reward, noise 0.05: expert vs open loop "
-        "| noise 0.1: expert vs open loop | MPC wall s | MPC settings kept |",
-        "|---|---|---|---|---|---|---|---|",
+        "| noise 0.1: expert vs open loop | MPC wall s | MPC settings kept | LQR weights kept (default's falls at 0.05 / 0.1) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(records, key=lambda r: r["clip"]):
         n, o = r["noise"], r["open_loop"]
@@ -34,7 +46,7 @@ def quality_markdown(records: list[dict]) -> str:
             f"| {r['clip']} | {r['category']} | {r['normalized_length']:.2f} | {r['mean_reward']:.3f} "
             f"| {n['0.05']['fall_rate']:.0%} / {n['0.05']['mean_reward']:.2f} vs {o['0.05']['fall_rate']:.0%} / {o['0.05']['mean_reward']:.2f} "
             f"| {n['0.1']['fall_rate']:.0%} / {n['0.1']['mean_reward']:.2f} vs {o['0.1']['fall_rate']:.0%} / {o['0.1']['mean_reward']:.2f} "
-            f"| {r['mpc_wall_s']:.0f} | {settings_kept(r)} |"
+            f"| {r['mpc_wall_s']:.0f} | {settings_kept(r)} | {weights_kept(r)} |"
         )
     loco = [r for r in records if r["category"] in LOCOMOTION]
     whole = sum(r["normalized_length"] >= 1.0 for r in loco)
