@@ -162,6 +162,45 @@ def test_dataset_stage_uses_a_shipped_nominal_where_the_work_folder_has_no_exper
         working_experts(work, ["cmu_999_99"], nominal_dir=nominals)
 
 
+def test_a_nominal_with_weights_of_its_own_overrides_the_work_folders_gains(tmp_path, walk_expert):
+    """A tuned nominal (``feedback_weights``) is the clip's expert even where the work folder
+    has a run: its gains (here seeded in the cache under the nominal's hash and weights) make
+    the data, not the work folder's (here zero: open loop)."""
+    import dataclasses
+    import json
+
+    from npmp_studio.datasets.stage import DatasetConfig, build_datasets
+    from npmp_studio.experts.nominal import _store_gains, nominal_digest
+    from npmp_studio.experts.stage import atomic_savez
+    from npmp_studio.experts.tuning import CANDIDATES
+
+    nominals, work = tmp_path / "nominals", tmp_path / "work"
+    states = np.vstack([walk_expert.policy.states, walk_expert.policy.states[-1:]])
+    weights = json.dumps(dataclasses.asdict(CANDIDATES["states_x3"]), sort_keys=True)
+    atomic_savez(nominals / "cmu_007_08.npz", states=states, controls=walk_expert.policy.controls, feedback_weights=np.array(weights))
+    record = json.dumps({"clip": "cmu_007_08", "working": True})
+    atomic_savez(work / "cmu_007_08.npz", record=record, states=states, controls=walk_expert.policy.controls)
+    atomic_savez(work / "feedback" / "cmu_007_08.npz", record=record, key="work", gains=np.zeros_like(walk_expert.policy.gains, np.float32))
+    _store_gains(work / "fitted_gains" / "cmu_007_08.npz", nominal_digest(nominals, "cmu_007_08") + ":" + weights,
+                 walk_expert.policy.gains.astype(np.float32))
+    summary = tmp_path / "experts.json"
+    summary.write_text(json.dumps([{"clip": "cmu_007_08", "working": True}]))
+    config = DatasetConfig(RolloutConfig(rollouts=1, noise_std=0.1), LFPCConfig(perturbations=1, estimate_rollouts=1), mirror=False)
+    out = tmp_path / "data"
+    build_datasets(DEFAULT_REFERENCES, work, out, config=config, nominal_dir=nominals, experts_summary=summary, progress=False)
+    body = load_humanoid()
+    data = mujoco.MjData(body.model)
+    with h5py.File(out / "bc" / "cmu_007_08.h5") as f:
+        assert f.attrs["expert_key"] == "nominal-sha1:" + nominal_digest(nominals, "cmu_007_08")
+        feedback = []
+        for row in range(min(20, len(f["state"]))):
+            state, step = f["state"][row].astype(float), int(f["time_step"][row])
+            data.qpos[:], data.qvel[:], data.act[:] = state[: body.nq], state[body.nq : body.nq + body.nv], state[body.nq + body.nv :]
+            np.testing.assert_allclose(f["mean_action"][row], walk_expert.policy.action(body.model, data, step), atol=2e-3)
+            feedback.append(np.abs(f["mean_action"][row] - np.clip(walk_expert.policy.controls[step], -1, 1)).max())
+    assert max(feedback) > 1e-2  # the noisy states get feedback: not the work folder's zero gains (open loop)
+
+
 def test_mirrored_controls_from_the_mirrored_state_replay_the_mirror_image_in_physics(walk_expert):
     """The mirror maps (state, velocities, activations, controls) agree with MuJoCo: the expert's
     nominal controls mirrored, from the mirrored start, walk the mirror image of the walk."""
