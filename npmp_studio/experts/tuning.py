@@ -25,13 +25,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.stage import NOISE_LEVELS, SELECTION_SEED, atomic_savez
@@ -114,10 +113,7 @@ def apply_tuning(results: list[dict], nominal_dir: Path, summary_path: Path) -> 
         record["feedback"] = {"kept": kept, "weights": result["weights"], "selection_fall_rates": result["selection"],
                               "selection_seed": result["selection_seed"], "selection_noise": result["selection_noise"],
                               "default_noise": result["reported"]["default"]}
-    handle, temporary = tempfile.mkstemp(dir=Path(summary_path).parent, suffix=".tmp")
-    with os.fdopen(handle, "w") as stream:
-        json.dump(records, stream, indent=1)
-    os.replace(temporary, summary_path)
+    write_json_atomic(summary_path, records)
     return changed
 
 
@@ -150,16 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         done.append(result)
         falls = {name: result["reported"][name]["0.1"]["fall_rate"] for name in result["reported"]}
         print(f"{clip}: kept {result['kept']} (falls at 0.1 {falls}; {result['seconds']} s)", flush=True)
-        _write_json(args.out, done)
+        write_json_atomic(args.out, done)
     return 0
-
-
-def _write_json(path: Path, payload) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(handle, "w") as stream:
-        json.dump(payload, stream, indent=1)
-    os.replace(temporary, path)
 
 
 if __name__ == "__main__":
