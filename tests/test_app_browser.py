@@ -199,8 +199,8 @@ def test_with_the_model_a_picked_clip_plays_simulated_and_optimising_reports_bef
     root = session.scene.nodes[app.body.root_body_id]
     start = np.array(root.position)
     before = scene_pixels(page)
-    page.wait_for_timeout(700)
-    assert not np.allclose(root.position, start)
+    # Within the GUI timeout, not a fixed 700 ms: one CI run saw no frame advance in 700 ms.
+    wait_for(lambda: not np.allclose(root.position, start), "the humanoid to move while playing")
 
     # The humanoid is a small part of the view (and the follow camera keeps it in place): the
     # check is that a visible share of the pixels changes, within the GUI timeout (a loaded
