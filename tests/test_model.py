@@ -46,6 +46,26 @@ def test_kl_matches_the_closed_form_of_torch_distributions():
     torch.testing.assert_close(gaussian_kl(mq, sq, mp, sp), expected)
 
 
+def test_a_model_is_identified_by_its_weights_not_its_training_record(tmp_path):
+    """Two runs with the same data hash and steps but other weights are two decoders; a copy
+    of a model with another card (a shipped copy) is the same one."""
+    from npmp_studio.model.train import atomic_torch_save, load_model, model_payload, weights_digest
+    from npmp_studio.reuse.train import decoder_id
+
+    config = TrainConfig(model=TINY)
+    meta = {"data_hash": "same", "steps": 100}
+    first, second = NPMP(TINY, 224, 1085, 56), NPMP(TINY, 224, 1085, 56)
+    for name, model, card in (("a", first, meta), ("b", second, meta), ("a_copy", first, {**meta, "shipped": True})):
+        atomic_torch_save(model_payload(model, config, card), tmp_path / f"{name}.pt")
+    assert decoder_id(tmp_path / "a.pt") != decoder_id(tmp_path / "b.pt")
+    assert decoder_id(tmp_path / "a.pt") == decoder_id(tmp_path / "a_copy.pt") == weights_digest(first)
+    assert weights_digest(load_model(tmp_path / "a.pt")[0]) == weights_digest(first)
+    # the normalisers are part of it: the same weights under another input scaling differ
+    with torch.no_grad():
+        next(buffer for name, buffer in first.named_buffers() if name.endswith("std")).mul_(2.0)
+    assert weights_digest(first) != decoder_id(tmp_path / "a.pt")
+
+
 @pytest.fixture(scope="module")
 def two_clip_dataset(tmp_path_factory, walk_expert, jog_expert):
     from npmp_studio.datasets.bc import RolloutConfig

@@ -149,7 +149,8 @@ def test_short_sac_run_writes_a_policy_equal_to_its_actor(tmp_path):
     stored = json.loads(torch.load(ship_policy(elsewhere, tmp_path / "hl2.pt"), weights_only=True)["config"])
     assert stored["model"] == "models/npmp.pt"
     other = torch.load(run_model, weights_only=True)
-    other["meta"] = json.dumps({**json.loads(other["meta"]), "data_hash": "another"})
+    name = next(iter(other["state_dict"]))
+    other["state_dict"][name] = other["state_dict"][name] + 1e-3  # other weights, the same card
     torch.save(other, run_model)
     write_policy(elsewhere / "policy.pt", payload["state_dict"], tuple(payload["sizes"]),
                  dataclasses.replace(config, model=str(run_model)), {"steps": 160})

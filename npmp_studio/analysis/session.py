@@ -14,7 +14,7 @@ from npmp_studio.analysis.pca import LatentProjection, fit_projection
 from npmp_studio.analysis.splice import Segment, SpliceResult, splice
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.model.imitation import ImitationRun, encode_reference, expert_returns, imitate, make_env
-from npmp_studio.model.train import load_model
+from npmp_studio.model.train import load_model, weights_digest
 
 
 def projection_path(model_path: str | Path) -> Path:
@@ -38,9 +38,10 @@ class LatentSession:
         # networks, so calls from several threads (app tabs) take turns.
         self._lock = threading.RLock()
 
-    @property
+    @cached_property
     def model_id(self) -> str:
-        return f"{self.meta.get('data_hash', '')}:{self.meta.get('steps', '')}"
+        """The digest of the model's weights: what the saved PCA and exported runs name."""
+        return weights_digest(self.model)
 
     def clip_names(self) -> list[str]:
         return [info.name for info in self.library.infos()]

@@ -37,6 +37,18 @@ def atomic_torch_save(obj, path: Path) -> None:
         raise
 
 
+def weights_digest(model: NPMP) -> str:
+    """What identifies a trained model: a digest of its weights and input normalisers (its
+    state dict), so two runs with the same data and steps still differ, and a copy of a
+    model (a run's ``model.pt`` and its shipped copy, whose card differs) is the same one."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        tensor = tensor.detach().cpu().contiguous()
+        digest.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+        digest.update(tensor.numpy().tobytes())
+    return "w" + digest.hexdigest()[:16]
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

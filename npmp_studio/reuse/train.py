@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES, REPO_ROOT
-from npmp_studio.model.train import load_model
+from npmp_studio.model.train import load_model, weights_digest
 from npmp_studio.reuse.env import HumanoidTaskEnv, ReuseEnvConfig, load_decoder, start_states
 
 POLICY_FORMAT = "npmp_studio.reuse.policy.v1"
@@ -100,10 +100,9 @@ def model_training_clips(model_path: str | Path) -> tuple[str, ...]:
 
 
 def decoder_id(model_path: str | Path) -> str:
-    """The decoder a policy acts through: the model's data hash and training steps (as the
-    latent tools' ``model_id``)."""
-    _, _, meta = load_model(model_path)
-    return f"{meta.get('data_hash', '')}:{meta.get('steps', '')}"
+    """The decoder a policy acts through: the digest of the model's weights (as the latent
+    tools' ``model_id``)."""
+    return weights_digest(load_model(model_path)[0])
 
 
 def make_env(config: ReuseTrainConfig) -> HumanoidTaskEnv:
