@@ -84,6 +84,23 @@ def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_pa
     assert longer["after"]["relative_return"] >= result["after"]["relative_return"]
 
 
+def test_relabelling_uses_the_default_law_unless_asked_for_the_tuned_one(session, tmp_path):
+    """The shipped deepmimic_kick carries tuned LQR weights; the labels come from the default
+    law's gains (what the decoder was trained on) unless ``relabel_tuned_law``."""
+    from npmp_studio.analysis.optimise import OptimiseConfig, optimise_clip
+    from npmp_studio.experts.nominal import nominal_weights
+
+    clip = "deepmimic_kick"  # 46 steps
+    assert nominal_weights(session.nominal_dir, clip) is not None
+    config = OptimiseConfig(iterations=5, relabel_rounds=1, relabel_iterations=5)
+    sources = {}
+    for tuned in (False, True):
+        result = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),
+                               dataclasses.replace(config, relabel_tuned_law=tuned), experts_work_dir=tmp_path)
+        sources[tuned] = result["gains"]
+    assert sources == {False: "fitted along the nominal", True: "fitted along the nominal with its own weights"}
+
+
 def test_the_report_reruns_chosen_failed_clips_and_summarises_reruns_over_first_records(tmp_path, capsys):
     import json
 

@@ -252,3 +252,10 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     np.testing.assert_allclose(expert.policy.gains, lqr_gains(body, a, b, CANDIDATES["states_x3"]).astype(np.float32), rtol=0, atol=0)
     assert np.abs(expert.policy.gains - lqr_gains(body, a, b, CANDIDATES["default"])).max() > 1e-3
+    # Asked for the default law (latent optimisation's labels): the default weights' gains,
+    # cached apart from the tuned law's, which a later call still finds.
+    default, source = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals, tuned=False)
+    assert "own weights" not in source
+    np.testing.assert_allclose(default.policy.gains, lqr_gains(body, a, b, CANDIDATES["default"]).astype(np.float32), rtol=0, atol=0)
+    again, _ = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals)
+    np.testing.assert_array_equal(again.policy.gains, expert.policy.gains)

@@ -63,6 +63,12 @@ class OptimiseConfig:
     Off: 0.05 with 2 runs a round was below no noise on 5 of 5 clips measured."""
     relabel_rollouts: int = 1
     """Labelling rollouts per round (more than one only helps with noise)."""
+    relabel_tuned_law: bool = False
+    """Label with the expert's per-clip tuned LQR weights (``experts.tuning``) instead of the
+    default weights. Off: on the 9 failed clips measured, 20 rounds with the tuned laws (stiffer
+    on all 9) scored below the default law's on 7 (mean relative return -0.04, docs/RESULTS.md),
+    although the tuned laws fall less under noise. The shipped decoder was trained on the
+    default laws' rollouts, so the default law's labels are the behaviour it already knows."""
     label_batch: int = 0
     """Rows per Adam step, drawn at random (0: all rows; their number grows every round). 256
     made the rounds 2-3x faster but scored lower on 3 of 4 clips (cmu_005_01 0.89 -> 0.64)."""
@@ -251,7 +257,7 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
         from npmp_studio.facade import DEFAULT_REFERENCES_WORK
 
         work = Path(experts_work_dir) if experts_work_dir is not None else DEFAULT_REFERENCES_WORK.parent / "experts"
-        expert, gains_source = find_expert(clip, work_dir=work, nominal_dir=Path(nominal_dir))
+        expert, gains_source = find_expert(clip, work_dir=work, nominal_dir=Path(nominal_dir), tuned=config.relabel_tuned_law)
         one_shot = imitate(model, env, initial)
         best_latents, best_score = initial, _physics_score(one_shot)
         scores = [round(best_score, 3)]

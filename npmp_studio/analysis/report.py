@@ -15,6 +15,7 @@ rounds, ``--clips``, replaces their first records).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import statistics
@@ -40,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=int, default=6)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
+    parser.add_argument("--relabel-tuned-law", action="store_true",
+                        help="label with the experts' per-clip tuned LQR weights (default: the default weights)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--clips", nargs="+", default=None,
                         help="only these of the failed clips, in this order (e.g. a rerun with more rounds of those not yet at 0.80)")
@@ -53,7 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     shard, shards = (int(part) for part in args.shard.split("/"))
     from npmp_studio.analysis.optimise import OptimiseConfig
 
-    config = OptimiseConfig() if args.relabel_rounds is None else OptimiseConfig(relabel_rounds=args.relabel_rounds)
+    config = OptimiseConfig(relabel_tuned_law=args.relabel_tuned_law)
+    if args.relabel_rounds is not None:
+        config = dataclasses.replace(config, relabel_rounds=args.relabel_rounds)
     records = json.loads(args.evaluation.read_text())["clips"]
     failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
     if args.clips is not None:

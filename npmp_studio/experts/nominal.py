@@ -63,9 +63,12 @@ def has_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> bool:
     return in_work or nominal_path(nominal_dir, clip).is_file()
 
 
-def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> tuple[Expert, str]:
-    """The expert of ``clip`` and where its gains came from; FileNotFoundError without one."""
-    weights = nominal_weights(nominal_dir, clip)
+def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = True) -> tuple[Expert, str]:
+    """The expert of ``clip`` and where its gains came from; FileNotFoundError without one.
+    ``tuned``: with the LQR weights the nominal carries (``experts.tuning``); False: the
+    default weights whatever the nominal carries (latent optimisation's labels, which the
+    decoder fits better from the default law: docs/RESULTS.md)."""
+    weights = nominal_weights(nominal_dir, clip) if tuned else None
     if weights is None:
         try:
             return load_expert(work_dir, clip), "work folder"
