@@ -66,7 +66,7 @@ def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_pa
     from npmp_studio.analysis.optimise import OptimiseConfig, optimise_clip
 
     clip = "deepmimic_run"  # 21 steps: its gains are fitted along the nominal in seconds
-    config = OptimiseConfig(relabel_rounds=2, relabel_iterations=40)
+    config = OptimiseConfig(relabel_rounds=2, relabel_iterations=40, search_rounds=0)
     result = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),
                            config, experts_work_dir=tmp_path)  # no work folder: as on a fresh checkout
     assert result["gains"] == "fitted along the nominal" and result["relabel_rounds"] == 2
@@ -82,6 +82,12 @@ def test_relabelling_by_the_expert_keeps_the_best_run_in_physics(session, tmp_pa
                            dataclasses.replace(config, relabel_rounds=3), experts_work_dir=tmp_path)
     assert longer["round_returns"][: len(returns)] == returns and len(longer["round_returns"]) == 5
     assert longer["after"]["relative_return"] >= result["after"]["relative_return"]
+    # The search in physics comes after the rounds and starts from their best: never below it.
+    searched = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),
+                             dataclasses.replace(config, search_rounds=2, search_samples=3), experts_work_dir=tmp_path)
+    assert searched["round_returns"] == returns and searched["search_returns"][0] == pytest.approx(max(returns), abs=1e-3)
+    run = session.imitate(clip, searched["latents"])
+    assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(searched["search_returns"][-1], abs=1e-3)
 
 
 def test_relabelling_uses_the_default_law_unless_asked_for_the_tuned_one(session, tmp_path):
@@ -99,6 +105,27 @@ def test_relabelling_uses_the_default_law_unless_asked_for_the_tuned_one(session
                                dataclasses.replace(config, relabel_tuned_law=tuned), experts_work_dir=tmp_path)
         sources[tuned] = result["gains"]
     assert sources == {False: "fitted along the nominal", True: "fitted along the nominal with its own weights"}
+
+
+def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
+    """From the one-shot latents of a clip the decoder falls on: the scores never fall, the
+    latents it returns score the last one in physics, and it is deterministic."""
+    from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
+    from npmp_studio.model.imitation import encode_reference, make_env
+
+    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls at step 51 of 137
+    initial = encode_reference(session.model, env)
+    config = OptimiseConfig(search_rounds=3, search_samples=4)
+    found, scores = search_in_physics(session.model, env, initial, config)
+    assert len(scores) == 4 and all(b >= a for a, b in zip(scores, scores[1:]))
+    run = session.imitate("cmu_007_05", found)
+    assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(scores[-1], abs=1e-3)
+    again, _ = search_in_physics(session.model, env, initial, config)
+    np.testing.assert_array_equal(found, again)
+    if scores[-1] > scores[0]:  # only the steps from a little before the fall were perturbed
+        start = max(0, 51 - config.search_window)
+        np.testing.assert_array_equal(found[:start], initial[:start])
+        assert np.abs(found[start:] - initial[start:]).max() > 0
 
 
 def test_the_report_reruns_chosen_failed_clips_and_summarises_reruns_over_first_records(tmp_path, capsys):

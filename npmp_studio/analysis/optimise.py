@@ -18,6 +18,11 @@ expert's own law, then less each round), so the labels cover the whole clip from
 round instead of ending where the decoder falls. Every round is run in physics with the
 decoder alone anyway, so the clip keeps the latents that did best there, the one-shot's
 included.
+
+Search in physics (``search_rounds``): the action fit stands in for the return in physics; a
+last, cheap stage perturbs the best latents found (smooth noise shaped like the prior, from a
+little before where the run falls) and keeps a perturbation whenever it scores higher in
+physics, the score the clip is judged by.
 """
 
 from __future__ import annotations
@@ -63,6 +68,18 @@ class OptimiseConfig:
     Off: 0.05 with 2 runs a round was below no noise on 5 of 5 clips measured."""
     relabel_rollouts: int = 1
     """Labelling rollouts per round (more than one only helps with noise)."""
+    search_rounds: int = 30
+    """Rounds of a search in physics after the fit and the relabelling: each round runs
+    ``search_samples`` perturbations of the best latents so far (smooth AR(1) noise, from
+    ``search_window`` steps before where the best run falls, or over the whole clip once it
+    runs to the end) and keeps the best if it scores higher. It optimises the physics return
+    itself, which the action fit only stands in for. Cheap: a run is ~1 ms a control step, so
+    30 rounds of 9 are ~35 s on a 4 s clip that runs to the end (0 turns it off)."""
+    search_samples: int = 9
+    search_sigmas: tuple[float, ...] = (0.1, 0.3, 1.0)
+    """The noise's std, in units of the prior's, sample ``k`` of a round taking ``k % 3``: on
+    6 clips after 10 rounds a single std did best at 0.3 on 4, 1.0 on one, 0.1 on one."""
+    search_window: int = 30
     relabel_tuned_law: bool = False
     """Label with the expert's per-clip tuned LQR weights (``experts.tuning``) instead of the
     default weights. Off: on the 9 failed clips measured, 20 rounds with the tuned laws (stiffer
@@ -243,7 +260,7 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
     with_expert = nominal is not None and nominal.is_file()
     demo = expert_demonstration(reference, nominal) if with_expert else reference_demonstration(reference)
     rounds = config.relabel_rounds if with_expert else 0
-    total = config.iterations + rounds * config.relabel_iterations
+    total = config.iterations + rounds * config.relabel_iterations + config.search_rounds
 
     def progress_from(offset: int) -> Progress | None:
         return None if progress is None else (lambda done, _: progress(offset + done, total))
@@ -280,6 +297,13 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
         error_after = action_error_of(model, nominal_demo, latents)
         record = {"relabel_rounds": rounds, "gains": gains_source,
                   "round_returns": scores, "kept": "one-shot" if latents is initial else "optimised"}
+    if config.search_rounds:
+        found, search_scores = search_in_physics(model, env, latents, config, should_stop=should_stop,
+                                                 progress=progress_from(config.iterations + rounds * config.relabel_iterations))
+        if found is not latents:
+            latents, record["kept"] = found, "searched"
+            error_after = action_error_of(model, nominal_demo, latents)
+        record["search_returns"] = search_scores
     seconds = time.perf_counter() - started
     before, after = imitate(model, env, initial), imitate(model, env, latents)
     return {
@@ -292,6 +316,42 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
         "latents": latents,
         "initial_latents": initial,
     }
+
+
+@torch.no_grad()
+def search_in_physics(model: NPMP, env, latents: np.ndarray, config: OptimiseConfig, *,
+                      should_stop: StopCheck | None = None, progress: Progress | None = None) -> tuple[np.ndarray, list[float]]:
+    """A (1 + n) evolution strategy on the physics score (:data:`OptimiseConfig.search_rounds`):
+    the best latents found (``latents`` itself if nothing beat it) and the best score after
+    each round. Deterministic (seed 0)."""
+    rng = np.random.default_rng(0)
+    alpha = model.config.alpha
+    best = np.asarray(latents, dtype=np.float32)
+    run = imitate(model, env, best)
+    best_score, best_end = _physics_score(run), run.survived_steps
+    steps = min(len(best), env.last_step)
+    scores = [round(best_score, 3)]
+    for done in range(config.search_rounds):
+        # Perturb from a little before where the best run falls: what comes before it already works.
+        start = max(0, best_end - config.search_window) if best_end < steps else 0
+        improved = None
+        for sample in range(config.search_samples):
+            if should_stop is not None and should_stop():
+                raise OptimisationCancelled("cancelled during the search in physics")
+            noise = np.zeros_like(best)
+            eps = rng.standard_normal((steps - start, best.shape[1])).astype(np.float32)
+            for t in range(steps - start):  # AR(1) like the prior: smooth in time, unit variance
+                noise[start + t] = eps[t] if t == 0 else alpha * noise[start + t - 1] + np.sqrt(1 - alpha**2) * eps[t]
+            candidate = best + config.search_sigmas[sample % len(config.search_sigmas)] * noise
+            trial = imitate(model, env, candidate)
+            if _physics_score(trial) > (best_score if improved is None else improved[1]):
+                improved = (candidate, _physics_score(trial), trial.survived_steps)
+        if improved is not None:
+            best, best_score, best_end = improved
+        scores.append(round(best_score, 3))
+        if progress is not None:
+            progress(done + 1, config.search_rounds)
+    return (latents if best_score == scores[0] else best), scores
 
 
 @torch.no_grad()

@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=int, default=6)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
+    parser.add_argument("--search-rounds", type=int, default=None, help="rounds of the search in physics (default: OptimiseConfig's)")
     parser.add_argument("--relabel-tuned-law", action="store_true",
                         help="label with the experts' per-clip tuned LQR weights (default: the default weights)")
     parser.add_argument("--threads", type=int, default=2)
@@ -59,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     config = OptimiseConfig(relabel_tuned_law=args.relabel_tuned_law)
     if args.relabel_rounds is not None:
         config = dataclasses.replace(config, relabel_rounds=args.relabel_rounds)
+    if args.search_rounds is not None:
+        config = dataclasses.replace(config, search_rounds=args.search_rounds)
     records = json.loads(args.evaluation.read_text())["clips"]
     failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
     if args.clips is not None:

@@ -59,6 +59,10 @@ def comparison_markdown(outcome: OptimiseOutcome) -> str:
     if record.get("relabel_rounds"):
         kept = "its one-shot latents did best in physics and were kept" if record.get("kept") == "one-shot" else "the best in physics kept"
         how += f", then {record['relabel_rounds']} rounds relabelled by the expert's feedback law; {kept}"
+    if record.get("search_returns"):
+        how += f"; then {len(record['search_returns']) - 1} rounds of search in physics"
+        if record.get("kept") == "searched":
+            how += " (its best kept)"
     return "\n".join([
         f"**Optimised {record['clip']}** in {record['seconds']:.1f} s ({how})",
         "",
