@@ -162,8 +162,8 @@ class ImitationPanel:
         self.progress.visible = self.cancel.visible = True
         self.cancel.disabled = False
         self.comparison.content = (
-            f"Optimising the latents of {clip}… (eq. 10, then rounds of relabelling by the expert: "
-            "about a minute for a 4 s clip)"
+            f"Optimising the latents of {clip}… (eq. 10, then rounds of relabelling by the expert, "
+            "then a search in physics: one to two minutes for a 4 s clip)"
         )
 
     def show_progress(self, done: int, total: int) -> None:

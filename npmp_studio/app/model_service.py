@@ -206,7 +206,7 @@ class ModelService:
     def optimise(
         self, clip: str, *, should_stop: StopCheck | None = None, progress: Progress | None = None
     ) -> OptimiseOutcome:
-        """Optimise ``clip``'s latents (paper eq. 10, then relabelling rounds: about a minute for a 4 s clip) and run them in physics, cached.
+        """Optimise ``clip``'s latents (paper eq. 10, then relabelling rounds and a search in physics: one to two minutes for a 4 s clip) and run them in physics, cached.
 
         ``should_stop`` is asked between Adam steps: True raises OptimisationCancelled (nothing
         cached); ``progress(done, total)`` follows the steps."""
