@@ -33,7 +33,7 @@ torch.set_num_threads(1)
 WALK, JOG, SPIN = "deepmimic_walk", "deepmimic_jog", "deepmimic_dance_spin"
 SMALL_CLIPS = (WALK, JOG, SPIN)
 """Short clips: WALK and JOG have working experts (a relative return), SPIN has none."""
-JOB_TIMEOUT_S = 120.0  # an optimisation's relabelling rounds, on a slow CI machine
+JOB_TIMEOUT_S = 300.0  # an optimisation: relabelling rounds and the search in physics, on a slow or busy machine
 
 pytestmark = pytest.mark.skipif(
     not (DEFAULT_MODEL.is_file() and DEFAULT_REFERENCES.is_file()),
