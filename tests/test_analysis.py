@@ -122,6 +122,8 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
     assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(scores[-1], abs=1e-3)
     again, _ = search_in_physics(session.model, env, initial, config)
     np.testing.assert_array_equal(found, again)
+    # No rounds: nothing beat the latents, which come back as they were (the record keeps its label).
+    assert search_in_physics(session.model, env, initial, dataclasses.replace(config, search_rounds=0))[0] is initial
     if scores[-1] > scores[0]:  # only the steps from a little before the fall were perturbed
         start = max(0, 51 - config.search_window)
         np.testing.assert_array_equal(found[:start], initial[:start])

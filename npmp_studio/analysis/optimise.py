@@ -330,7 +330,7 @@ def search_in_physics(model: NPMP, env, latents: np.ndarray, config: OptimiseCon
     run = imitate(model, env, best)
     best_score, best_end = _physics_score(run), run.survived_steps
     steps = min(len(best), env.last_step)
-    scores = [round(best_score, 3)]
+    scores, found_better = [round(best_score, 3)], False
     for done in range(config.search_rounds):
         # Perturb from a little before where the best run falls: what comes before it already works.
         start = max(0, best_end - config.search_window) if best_end < steps else 0
@@ -347,11 +347,11 @@ def search_in_physics(model: NPMP, env, latents: np.ndarray, config: OptimiseCon
             if _physics_score(trial) > (best_score if improved is None else improved[1]):
                 improved = (candidate, _physics_score(trial), trial.survived_steps)
         if improved is not None:
-            best, best_score, best_end = improved
+            (best, best_score, best_end), found_better = improved, True
         scores.append(round(best_score, 3))
         if progress is not None:
             progress(done + 1, config.search_rounds)
-    return (latents if best_score == scores[0] else best), scores
+    return (best if found_better else latents), scores
 
 
 @torch.no_grad()
