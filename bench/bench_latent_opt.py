@@ -7,7 +7,7 @@ same clip, side by side.
 Target (issue 5): <= 5 s for the optimisation on this 2-core machine. Reports the median of the
 repeats: eq. 10's fit (demonstration states observed, encoder latents, Adam iterations), a
 closed-loop rollout, their ratio, and once the whole default optimisation (``optimise_clip``:
-the fit, the relabelling rounds, each run in physics).
+the fit, the relabelling rounds, each run in physics, the search in physics).
 """
 
 from __future__ import annotations
@@ -62,7 +62,8 @@ def main() -> None:
         started = time.perf_counter()
         result = optimise_clip(model, DEFAULT_REFERENCES, args.clip, nominal.parent, expert_returns(DEFAULT_EXPERTS_SUMMARY).get(args.clip), default)
         whole = time.perf_counter() - started
-        print(f"default optimisation ({default.relabel_rounds} relabelling rounds, gains: {result['gains']}): {whole:.1f} s = "
+        print(f"default optimisation ({default.relabel_rounds} relabelling rounds, {default.search_rounds} search rounds, "
+              f"gains: {result['gains']}): {whole:.1f} s = "
               f"{whole / roll:.0f} rollouts; relative return {result['before']['relative_return']} -> {result['after']['relative_return']}")
 
 
