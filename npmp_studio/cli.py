@@ -77,6 +77,7 @@ def references(
     time_scale: tuple[float, ...] = (1.0,),
     floating_support: float | None = None,
     retry: bool = True,
+    polish: bool = True,
     first_from: Path | None = None,
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
@@ -99,6 +100,9 @@ def references(
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
+        polish: On a clip still within twice the targets after that, optimise again from the
+            kept result asking each joint to stay at 90% (then 80%) of its limit, and keep that
+            if it meets both targets (``--no-polish``: off).
         first_from: A references library an earlier run wrote (e.g. assets/references.h5):
             each clip's first try is its stored reference, measured again, and only the clips
             that miss the targets are optimised again; the others stay exactly as stored, so
@@ -106,7 +110,7 @@ def references(
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import ContactConfig
-    from npmp_studio.references.stage import RETRY_OPTIMISE, ReferenceConfig
+    from npmp_studio.references.stage import POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
@@ -117,6 +121,7 @@ def references(
         return 2
     try:
         config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
+                                 polish_optimise=POLISH_OPTIMISE if polish else (),
                                  contacts=ContactConfig(floating_support_m=floating_support))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)

@@ -142,16 +142,16 @@ def test_the_contact_fit_keeps_joints_inside_their_limits_when_some_forces_can()
 
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
     from npmp_studio.references.quality import quality_markdown
-    from npmp_studio.references.stage import ReferenceConfig, build_references, target_miss
+    from npmp_studio.references.stage import POLISH_MAX_MISS, ReferenceConfig, build_references, target_miss
 
     work = tmp_path / "work"
     names = ["deepmimic_run", "deepmimic_walk"]  # the run misses after the first optimisation, the walk does not
     plain = build_references(shipped.library_path, tmp_path / "plain.h5", work_dir=work, names=names,
-                             config=ReferenceConfig(retry_optimise=()), progress=False)
+                             config=ReferenceConfig(retry_optimise=(), polish_optimise=()), progress=False)
     assert target_miss(plain["deepmimic_run"]) > 1.0 and target_miss(plain["deepmimic_walk"]) <= 1.0
     stamp = (work / "deepmimic_run.npz").stat().st_mtime_ns
-    config = ReferenceConfig()  # retries on
-    assert config.digest() != ReferenceConfig(retry_optimise=()).digest()
+    config = ReferenceConfig()  # retries and polish on
+    assert config.digest() != ReferenceConfig(retry_optimise=()).digest() != ReferenceConfig(polish_optimise=()).digest()
     retried = build_references(shipped.library_path, tmp_path / "retry.h5", work_dir=work, names=names,
                                config=config, progress=False)
     # The plain result is the first try (reused from its cache, which is left as it was).
@@ -159,16 +159,30 @@ def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(s
     assert retried["deepmimic_walk"] == {**plain["deepmimic_walk"], "optimiser_try": 0}  # met the targets: no retry
     run = retried["deepmimic_run"]
     tries = run["optimiser_tries"]
-    assert [t["optimiser_try"] for t in tries] == [0, 1]
+    retries = [t for t in tries if "optimiser_try" in t]
+    assert [t["optimiser_try"] for t in retries] == [0, 1]
     assert tries[0]["max_torque_ratio"] == plain["deepmimic_run"]["after"]["max_torque_ratio"]
-    retry_meets = max(tries[1]["residual_force_mean_n"] / 50.0, tries[1]["max_torque_ratio"] / 1.2) <= 1.0
+    miss = [max(t["residual_force_mean_n"] / 50.0, t["max_torque_ratio"] / 1.2) for t in tries]
+    retry_meets = miss[1] <= 1.0
     assert run["optimiser_try"] == (1 if retry_meets else 0)
-    assert run["after"]["max_torque_ratio"] == tries[run["optimiser_try"]]["max_torque_ratio"]
+    # The polish: only after the retries missed, only on a near miss, in turn until one meets both.
+    polishes = [t for t in tries if "polish_try" in t]
+    near = not retry_meets and miss[0] <= POLISH_MAX_MISS
+    assert bool(polishes) == near
+    assert all(m > 1.0 for m in miss[2:-1])
+    if polishes:
+        assert [t["polish_try"] for t in polishes] == list(range(1, len(polishes) + 1))
+    polished = run.get("polish_try")
+    assert polished == (len(polishes) if polishes and miss[-1] <= 1.0 else None)
+    kept = polishes[polished - 1] if polished else retries[run["optimiser_try"]]
+    assert run["after"]["max_torque_ratio"] == kept["max_torque_ratio"]
+    assert run["after"]["residual_force_mean_n"] == kept["residual_force_mean_n"]
     # Flights are ballistic whichever try is kept (make_ballistic runs after every optimisation).
     assert run["after"]["flight_com_acceleration_error_m_s2"] < 1e-6
     table = quality_markdown(retried)
     assert "- Retried optimisation (after a miss): 1 clips" in table
     assert ("(retry 1)" in table) == retry_meets
+    assert ("- Polished" in table) == near and ("(polish " in table) == bool(polished)
 
 
 def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(shipped, tmp_path):
@@ -178,7 +192,7 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
 
     names = ["deepmimic_walk", "cmu_002_01"]
     work = tmp_path / "work"
-    config = ReferenceConfig(retry_optimise=())  # measured again only: no optimisation runs
+    config = ReferenceConfig(retry_optimise=(), polish_optimise=())  # measured again only: no optimisation runs
     reports = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=work, names=names, config=config,
                                progress=False, first_from=DEFAULT_REFERENCES)
     stored, out = ClipLibrary(DEFAULT_REFERENCES), ClipLibrary(tmp_path / "out.h5")
@@ -232,7 +246,7 @@ def test_stage_is_deterministic_and_resumes(shipped, tmp_path):
 
     names = ["deepmimic_jog", "deepmimic_walk"]
     work = tmp_path / "work"
-    plain = ReferenceConfig(retry_optimise=())  # retries: the test below
+    plain = ReferenceConfig(retry_optimise=(), polish_optimise=())  # retries and polish: the test below
     first = build_references(shipped.library_path, tmp_path / "a.h5", work_dir=work, names=names[:1], config=plain, progress=False)
     cached = (work / "deepmimic_jog.npz").stat().st_mtime_ns
     # "Killed" after one clip: the next run reuses it and does the other.
@@ -299,9 +313,9 @@ def test_the_stage_keeps_the_speed_that_misses_the_targets_least(shipped, tmp_pa
 
     with pytest.raises(ValueError, match="time_scales"):
         ReferenceConfig(time_scales=(0.5,))
-    plain = ReferenceConfig(retry_optimise=())  # the retries have their own test
-    assert ReferenceConfig(time_scales=(1,), retry_optimise=()).digest() == plain.digest()  # old caches stay valid
-    config = ReferenceConfig(time_scales=(1.0, 1.2), retry_optimise=())
+    plain = ReferenceConfig(retry_optimise=(), polish_optimise=())  # the retries and polish have their own test
+    assert ReferenceConfig(time_scales=(1,), retry_optimise=(), polish_optimise=()).digest() == plain.digest()  # old caches stay valid
+    config = ReferenceConfig(time_scales=(1.0, 1.2), retry_optimise=(), polish_optimise=())
     assert config.digest() != plain.digest()
     name = "deepmimic_punch"  # misses the torque target at its own speed
     work = tmp_path / "work"

@@ -82,6 +82,11 @@ def quality_markdown(reports: dict[str, dict]) -> str:
         kept = [name for name in retried if reports[name].get("optimiser_try", 0) > 0]
         summary.append(f"- Retried optimisation (after a miss): {len(retried)} clips; the retry met both targets and was "
                        f"kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
+        polished = [name for name in retried if any("polish_try" in t for t in reports[name]["optimiser_tries"])]
+        if polished:
+            kept = [name for name in polished if reports[name].get("polish_try")]
+            summary.append(f"- Polished (a near miss after the retries, optimised again from its result): {len(polished)} "
+                           f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
@@ -98,9 +103,10 @@ def _scale_text(report: dict) -> str:
 
 
 def _iterations_text(report: dict) -> str:
-    """The kept optimisation's iterations, and which retry it was if not the first."""
-    kept = report.get("optimiser_try", 0)
-    return f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
+    """The kept optimisation's iterations, and which retry or polish it was if not the first."""
+    kept, polish = report.get("optimiser_try", 0), report.get("polish_try")
+    text = f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
+    return text + (f" (polish {polish})" if polish else "")
 
 
 def _error_text(report: dict) -> str:

@@ -56,6 +56,21 @@ the force or torque target: flights held ballistic inside the fit, so that no la
 impulse is added after it, and a wider damping range, so that the fit does not stop at the
 first step it cannot take (docs/RESULTS.md, "Retried optimisation")."""
 
+POLISH_OPTIMISE = (
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, torque_limit_fraction=0.9),
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, torque_limit_fraction=0.8),
+)
+"""Tried, in turn, on a clip that still misses after the retries, starting from the kept result
+(not from the repair): the same fit asked to keep every joint at 90% (then 80%) of its
+actuator's limit. The fits above aim at 100% and end a frame or two at 120-130% on the
+clips that miss torque alone; a fit that aims lower from where they ended leaves the rest of
+the clip almost as it was (docs/RESULTS.md, "Polishing the near misses")."""
+
+POLISH_MAX_MISS = 2.0
+"""Only clips within this factor of the targets are polished (force <= 100 N and every joint
+<= 240% of its limit): the others are far from feasible (hanging, uneven ground, acrobatics),
+and a local fit from their result does not reach the targets."""
+
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
 the mocap is rejected, and the repaired one kept."""
@@ -69,6 +84,10 @@ class ReferenceConfig:
     retry_optimise: tuple[OptimiseConfig, ...] = RETRY_OPTIMISE
     """Optimiser settings tried in turn while a clip misses the force or torque target; the
     first that meets both is kept, else the first optimisation's (``()``: no retries)."""
+    polish_optimise: tuple[OptimiseConfig, ...] = POLISH_OPTIMISE
+    """Optimiser settings tried in turn, from the kept result, while a clip within
+    ``POLISH_MAX_MISS`` of the targets still misses them after the retries; the first that
+    meets both is kept (``()``: no polish)."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -87,6 +106,10 @@ class ReferenceConfig:
             del settings["time_scales"]
         if not settings["retry_optimise"]:
             del settings["retry_optimise"]
+        if not settings["polish_optimise"]:
+            del settings["polish_optimise"]  # what the stage did before the polish existed
+        else:
+            settings["polish_max_miss"] = POLISH_MAX_MISS
         if settings["contacts"]["floating_support_m"] is None:
             del settings["contacts"]["floating_support_m"]  # the same: off is the old labeller
         else:
@@ -131,7 +154,7 @@ def flight_mask(labels: np.ndarray) -> np.ndarray:
 def own_speed_config(config: ReferenceConfig) -> ReferenceConfig:
     """``config`` without time scaling or retries: what the plain stage computes for a clip
     (its own speed, the first optimisation), which both options start from."""
-    return dataclasses.replace(config, time_scales=(1.0,), retry_optimise=())
+    return dataclasses.replace(config, time_scales=(1.0,), retry_optimise=(), polish_optimise=())
 
 
 def process_clip(
@@ -186,9 +209,33 @@ def _best_at_speed(
         if target_miss(best.report) <= 1.0:
             break
     assert best is not None
+    if target_miss(best.report) <= POLISH_MAX_MISS:
+        kept = best
+        for index, settings in enumerate(config.polish_optimise):
+            if target_miss(best.report) <= 1.0:
+                break
+            result = _polish(body, clip, kept, config, settings)
+            tries.append({"polish_try": index + 1, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                          "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
+            if target_miss(result.report) <= 1.0:
+                best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
+                                                           "polish_try": index + 1})
     if len(tries) > 1:
         best.report["optimiser_tries"] = tries
     return best
+
+
+def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config: ReferenceConfig,
+            settings: OptimiseConfig) -> ClipResult:
+    """``kept`` optimised again from its own frames with ``settings`` (the labels and the
+    repair's sole targets of ``clip``), measured as the stage measures."""
+    labels = kept.contacts
+    mocap = clip.mocap_keypoints_m
+    _, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
+    polished, costs = optimise(body, kept.qpos, clip.dt_s, labels, targets, settings, keypoints=mocap)
+    if config.repair.ballistic:
+        polished = make_ballistic(body, polished, labels, clip.dt_s)
+    return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
 
 
 def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: ReferenceConfig) -> ClipResult:
@@ -206,32 +253,37 @@ def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: Referen
     reference_keypoints = keypoint_targets(body, clip.qpos, mocap)
     drift_cm = lambda q: float(np.nanmean(keypoint_errors_cm(body, q, reference_keypoints)))  # noqa: E731
     fallback = drift_cm(optimised) > MAX_OPTIMISER_DRIFT_CM + drift_cm(repaired)
-    if not fallback:
-        repaired = optimised
-    dynamics = inverse_dynamics(body, repaired, clip.dt_s, labels)
-    nominal = feedforward(body, repaired, dynamics.joint_torque_nm)
+    return _finish(body, clip, labels, repaired if fallback else optimised, repaired_measure, costs, rejected=fallback)
+
+
+def _finish(body: Humanoid, clip: ReferenceTrajectory, labels: np.ndarray, qpos: np.ndarray, repaired_measure: dict,
+            costs: list[float], *, rejected: bool) -> ClipResult:
+    """The stage's result for the reference ``qpos`` of ``clip``: its feed-forward and report."""
+    mocap = clip.mocap_keypoints_m
+    dynamics = inverse_dynamics(body, qpos, clip.dt_s, labels)
+    nominal = feedforward(body, qpos, dynamics.joint_torque_nm)
     keypoint_ids = body.body_ids(list(KEYPOINT_BODY.values()))
     moved_cm = 100 * np.linalg.norm(
-        body_positions(body, repaired, keypoint_ids) - body_positions(body, clip.qpos, keypoint_ids), axis=-1
+        body_positions(body, qpos, keypoint_ids) - body_positions(body, clip.qpos, keypoint_ids), axis=-1
     )
     if mocap is not None:
         error_before = float(np.nanmean(keypoint_errors_cm(body, clip.qpos, mocap)))
-        error_after = float(np.nanmean(keypoint_errors_cm(body, repaired, mocap)))
+        error_after = float(np.nanmean(keypoint_errors_cm(body, qpos, mocap)))
     else:
         error_before = error_after = None
     report = {
         "after_repair": repaired_measure,
         "optimiser_cost": [round(costs[0], 1), round(costs[-1], 1)],
         "optimiser_iterations": len(costs) - 1,
-        "optimiser_rejected": bool(fallback),
-        "after": {**_measure(body, repaired, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
+        "optimiser_rejected": bool(rejected),
+        "after": {**_measure(body, qpos, labels, clip.dt_s), "feedforward_clipped_share": round(nominal.clipped_share, 4)},
         "keypoint_displacement_cm_mean": round(float(moved_cm.mean()), 3),
         "keypoint_error_vs_mocap_cm_before": None if error_before is None else round(error_before, 3),
         "keypoint_error_vs_mocap_cm_after": None if error_after is None else round(error_after, 3),
         "flight_frames": int(sum(b - a for a, b in flight_phases(labels))),
         "unsupported_frames": int(sum(b - a for a, b in unsupported_phases(labels))),
     }
-    return ClipResult(qpos=repaired, contacts=labels, ctrl=nominal.ctrl, act0=nominal.act0, report=report)
+    return ClipResult(qpos=qpos, contacts=labels, ctrl=nominal.ctrl, act0=nominal.act0, report=report)
 
 
 def _save(path: Path, result: ClipResult, digest: str) -> None:
@@ -275,7 +327,7 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
     stored, extras, notes = _stored_reference(path, name, clip)
     labels = extras["contacts"].astype(bool)
     report = {k: v for k, v in notes.items()
-              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries")}
+              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try")}
     clipped = notes["after"].get("feedforward_clipped_share")
     report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
     report["first_try_from"] = path.name
