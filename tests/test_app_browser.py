@@ -164,7 +164,8 @@ def test_a_second_tab_browses_on_its_own(app, browser):
     second_page, second = open_tab(browser, app)
     pick_in_dropdown(first_page, "Split", "held_out")
     wait_for(lambda: first.reference.name == "wave_right", "the first tab to pick wave_right")
-    assert first.playback.playing
+    # Its run is simulated in the background after the pick, and plays when it arrives.
+    wait_for(lambda: first.playback.playing, "the first tab's run to arrive and play")
     assert second.reference.name == "stand_still" and not second.playback.playing
     expect_value(gui_input(second_page, "Clip"), "stand_still")
     first_page.close()
