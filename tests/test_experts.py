@@ -101,6 +101,23 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "deepmimic_jog.npz").stat().st_mtime_ns == cached
+    # The jog is tuned since (weights in its record and nominal, as experts.tuning writes them);
+    # a run for another clip in the same work folder leaves both as they are.
+    tuned = [{**r, "feedback": {"kept": "states_x3"}} if r["clip"] == "deepmimic_jog" else r for r in records]
+    (tmp_path / "experts.json").write_text(json.dumps(tuned))
+    with np.load(tmp_path / "nominal" / "deepmimic_jog.npz") as nominal:
+        arrays = {**nominal, "feedback_weights": np.array('{"states": 3.0}')}
+    np.savez(tmp_path / "nominal" / "deepmimic_jog.npz", **arrays)
+    nominal_bytes = (tmp_path / "nominal" / "deepmimic_jog.npz").read_bytes()
+    after = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                          names=["deepmimic_run"], config=config, progress=False)
+    assert [r["clip"] for r in after] == ["deepmimic_jog", "deepmimic_run", "deepmimic_walk"]
+    assert after[0] == tuned[0] and (tmp_path / "nominal" / "deepmimic_jog.npz").read_bytes() == nominal_bytes
+    # Asked for again, the jog is rewritten from the work folder (its tuning is to be rerun).
+    again = build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", tmp_path / "nominal", work_dir=work,
+                          names=["deepmimic_jog"], config=config, progress=False)
+    assert again[0] == record
+    (tmp_path / "experts.json").write_text(json.dumps([r for r in again if r["clip"] != "deepmimic_run"]))
     # The clip's reference changes (e.g. the references stage re-optimised it): its cached
     # expert is stale, MPC and feedback both, though the settings are the same.
     import dataclasses

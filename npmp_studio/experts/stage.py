@@ -264,10 +264,11 @@ def build_experts(
     progress: bool = True,
     ray_address: str | None = None,
 ) -> list[dict]:
-    """Experts for ``names`` (stages already in ``work_dir`` are reused); writes the summary of
-    every clip done so far and their nominals. Records already in ``summary_path`` for clips
-    this work folder has not done (e.g. the shipped experts, made in a work folder of another
-    machine) are kept, unless their clip left the library.
+    """Experts for ``names`` (stages already in ``work_dir`` are reused); writes their records
+    and nominals, and those of clips an earlier run of ``work_dir`` did that the summary lacks.
+    The other records already in ``summary_path`` (e.g. the shipped experts, made in a work
+    folder of another machine, or tuned since) are kept as they are, unless their clip left
+    the library.
     ``ray_address``: run the clips as tasks on a Ray cluster instead of local worker processes."""
     work_dir = Path(work_dir)
     main = config.for_candidate(config.mpc)
@@ -307,8 +308,15 @@ def build_experts(
         (work_dir / "selection" / f"{name}.json").unlink(missing_ok=True)
     run_jobs(_selection_job, selection_jobs, workers=workers, desc="experts: choosing among settings", progress=progress,
              ray_address=ray_address)
-    records = _kept_records(summary_path, library_path, set(done))
+    # Rewritten: this run's clips, and clips an earlier run of this work folder did that the
+    # summary lacks (a killed run). A clip of an earlier run that the summary has keeps its
+    # record and nominal: they may have been tuned since (``experts.tuning`` writes its
+    # weights into both), and rewriting them from the work folder would drop that.
+    records = _kept_records(summary_path, library_path, requested.intersection(done))
+    in_summary = {record["clip"] for record in records}
     for name in done:
+        if name not in requested and name in in_summary:
+            continue
         run_dir, selection = _chosen_run(work_dir, name)
         record = _record(run_dir, name)
         if selection is not None:
@@ -327,8 +335,8 @@ def build_experts(
 
 
 def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[str]) -> list[dict]:
-    """The records of ``summary_path`` that a new summary keeps: clips not in ``done`` and
-    still in the library. (Whether such a clip's reference changed since its expert was made
+    """The records of ``summary_path`` that a new summary keeps: clips not in ``done`` (the
+    clips being rewritten) and still in the library. (Whether such a clip's reference changed since its expert was made
     is not known here: the summary records no reference; rerun its expert if it did.)"""
     path = Path(summary_path)
     if not path.is_file():
