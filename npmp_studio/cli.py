@@ -479,6 +479,7 @@ def optimize_latents(
     relabel_rounds: int | None = None,
     relabel_mix: float | None = None,
     search_rounds: int | None = None,
+    wide_search_rounds: int | None = None,
 ) -> int:
     """Latent optimisation (paper eq. 10) of one clip: fit the latents to the expert's actions
     along its states (the reference's without an expert), then run both in physics.
@@ -497,6 +498,8 @@ def optimize_latents(
             (DAgger's beta; it shrinks each round; 0: the decoder alone; default: OptimiseConfig's).
         search_rounds: Rounds of the search in physics after the fit (0: none; default:
             OptimiseConfig's).
+        wide_search_rounds: Rounds of a second search, perturbing from further back before
+            the fall, run only while the best run still falls (0: none; default: OptimiseConfig's).
     """
 
     from npmp_studio.analysis.optimise import OptimiseConfig
@@ -505,12 +508,14 @@ def optimize_latents(
         rounds = OptimiseConfig.relabel_rounds if relabel_rounds is None else relabel_rounds
         mix = OptimiseConfig.relabel_mix if relabel_mix is None else relabel_mix
         search = OptimiseConfig.search_rounds if search_rounds is None else search_rounds
-        if iterations < 1 or prior_weight < 0 or rounds < 0 or search < 0:
-            raise ValueError("--iterations must be >= 1, --prior-weight >= 0, --relabel-rounds >= 0 and --search-rounds >= 0")
+        wide = OptimiseConfig.wide_search_rounds if wide_search_rounds is None else wide_search_rounds
+        if iterations < 1 or prior_weight < 0 or rounds < 0 or search < 0 or wide < 0:
+            raise ValueError("--iterations must be >= 1, --prior-weight >= 0, --relabel-rounds >= 0, --search-rounds >= 0 "
+                             "and --wide-search-rounds >= 0")
         if not 0.0 <= mix <= 1.0:
             raise ValueError(f"--relabel-mix must be in [0, 1], got {mix}")
         config = OptimiseConfig(iterations=iterations, prior_weight=prior_weight, relabel_rounds=rounds, relabel_mix=mix,
-                                search_rounds=search)
+                                search_rounds=search, wide_search_rounds=wide)
         result = _session(model, library).optimise(clip, config)
     except (ValueError, FileNotFoundError, OSError) as error:
         print(f"npmp-studio optimize-latents: {error}", file=sys.stderr)

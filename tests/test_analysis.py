@@ -130,6 +130,36 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
         assert np.abs(found[start:] - initial[start:]).max() > 0
 
 
+def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(session):
+    """The second search, while the run still falls, perturbs from its wider windows before the
+    fall; with the first search's windows it is the first search itself; and after the first
+    search it keeps the first search's best unless it beats it."""
+    from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
+    from npmp_studio.model.imitation import encode_reference, make_env
+
+    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls at step 51 of 137
+    initial = encode_reference(session.model, env)
+    config = OptimiseConfig(search_rounds=2, search_samples=6, wide_search_windows=(35, 45))
+    first, first_scores = search_in_physics(session.model, env, initial, config)
+    same, same_scores = search_in_physics(session.model, env, initial, config, windows=(config.search_window,))
+    np.testing.assert_array_equal(same, first)
+    assert same_scores == first_scores
+    wide, wide_scores = search_in_physics(session.model, env, initial, config, windows=config.wide_search_windows, seed=1)
+    assert all(b >= a for a, b in zip(wide_scores, wide_scores[1:])) and wide_scores[0] == first_scores[0]
+    assert wide_scores[-1] > wide_scores[0]  # (seed 1 finds a better run in its second round)
+    # The samples start 35 or 45 steps before the fall, further back than the first search's 30.
+    np.testing.assert_array_equal(wide[: 51 - 45], initial[: 51 - 45])
+    assert np.abs(wide[51 - 45: 51 - config.search_window] - initial[51 - 45: 51 - config.search_window]).max() > 0
+    with_wide = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=2))
+    without = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0))
+    assert with_wide["search_returns"] == without["search_returns"]
+    if without["after"]["normalized_length"] < 1.0:
+        assert with_wide["wide_search_returns"][0] == pytest.approx(without["search_returns"][-1], abs=1e-3)
+        assert with_wide["after"]["relative_return"] >= without["after"]["relative_return"]
+    else:
+        assert "wide_search_returns" not in with_wide
+
+
 def test_the_report_reruns_chosen_failed_clips_and_summarises_reruns_over_first_records(tmp_path, capsys):
     import json
 

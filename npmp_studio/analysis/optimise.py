@@ -80,6 +80,14 @@ class OptimiseConfig:
     """The noise's std, in units of the prior's, sample ``k`` of a round taking ``k % 3``: on
     6 clips after 10 rounds a single std did best at 0.3 on 4, 1.0 on one, 0.1 on one."""
     search_window: int = 30
+    wide_search_rounds: int = 0
+    """Rounds of a second search after the first, only while the best run still falls: the
+    same (1 + n) strategy with the perturbation starting further back before the fall (sample
+    ``k`` from ``wide_search_windows[(k // 3) % 3]`` steps before it), for falls whose cause lies
+    earlier than ``search_window`` steps before them. It runs after the first search and keeps
+    its best, so a run with it is never below the same run without it (0: off, the default:
+    measured on the clips that still fall after 200 search rounds, docs/RESULTS.md)."""
+    wide_search_windows: tuple[int, ...] = (90, 180, 360)
     relabel_tuned_law: bool = False
     """Label with the expert's per-clip tuned LQR weights (``experts.tuning``) instead of the
     default weights. Off: on the 9 failed clips measured, 20 rounds with the tuned laws (stiffer
@@ -260,7 +268,7 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
     with_expert = nominal is not None and nominal.is_file()
     demo = expert_demonstration(reference, nominal) if with_expert else reference_demonstration(reference)
     rounds = config.relabel_rounds if with_expert else 0
-    total = config.iterations + rounds * config.relabel_iterations + config.search_rounds
+    total = config.iterations + rounds * config.relabel_iterations + config.search_rounds + config.wide_search_rounds
 
     def progress_from(offset: int) -> Progress | None:
         return None if progress is None else (lambda done, _: progress(offset + done, total))
@@ -304,6 +312,15 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
             latents, record["kept"] = found, "searched"
             error_after = action_error_of(model, nominal_demo, latents)
         record["search_returns"] = search_scores
+    if config.wide_search_rounds and imitate(model, env, latents).survived_steps < min(len(latents), env.last_step):
+        found, wide_scores = search_in_physics(model, env, latents, config, windows=config.wide_search_windows,
+                                               rounds=config.wide_search_rounds, seed=1, should_stop=should_stop,
+                                               progress=progress_from(config.iterations + rounds * config.relabel_iterations
+                                                                      + config.search_rounds))
+        if found is not latents:
+            latents, record["kept"] = found, "searched"
+            error_after = action_error_of(model, nominal_demo, latents)
+        record["wide_search_returns"] = wide_scores
     seconds = time.perf_counter() - started
     before, after = imitate(model, env, initial), imitate(model, env, latents)
     return {
@@ -320,29 +337,36 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
 
 @torch.no_grad()
 def search_in_physics(model: NPMP, env, latents: np.ndarray, config: OptimiseConfig, *,
+                      windows: tuple[int, ...] | None = None, rounds: int | None = None, seed: int = 0,
                       should_stop: StopCheck | None = None, progress: Progress | None = None) -> tuple[np.ndarray, list[float]]:
     """A (1 + n) evolution strategy on the physics score (:data:`OptimiseConfig.search_rounds`):
     the best latents found (``latents`` itself if nothing beat it) and the best score after
-    each round. Deterministic (seed 0)."""
-    rng = np.random.default_rng(0)
+    each round. ``windows``: how many steps before the best run's fall the perturbation starts,
+    sample ``k`` taking ``windows[(k // len(sigmas)) % len(windows)]`` (default: the config's
+    ``search_window`` alone); ``rounds`` defaults to ``search_rounds``. Deterministic (``seed``)."""
+    rng = np.random.default_rng(seed)
+    windows = (config.search_window,) if windows is None else windows
+    rounds = config.search_rounds if rounds is None else rounds
+    sigmas = config.search_sigmas
     alpha = model.config.alpha
     best = np.asarray(latents, dtype=np.float32)
     run = imitate(model, env, best)
     best_score, best_end = _physics_score(run), run.survived_steps
     steps = min(len(best), env.last_step)
     scores, found_better = [round(best_score, 3)], False
-    for done in range(config.search_rounds):
-        # Perturb from a little before where the best run falls: what comes before it already works.
-        start = max(0, best_end - config.search_window) if best_end < steps else 0
+    for done in range(rounds):
         improved = None
         for sample in range(config.search_samples):
+            # Perturb from a little before where the best run falls: what comes before it already works.
+            window = windows[(sample // len(sigmas)) % len(windows)]
+            start = max(0, best_end - window) if best_end < steps else 0
             if should_stop is not None and should_stop():
                 raise OptimisationCancelled("cancelled during the search in physics")
             noise = np.zeros_like(best)
             eps = rng.standard_normal((steps - start, best.shape[1])).astype(np.float32)
             for t in range(steps - start):  # AR(1) like the prior: smooth in time, unit variance
                 noise[start + t] = eps[t] if t == 0 else alpha * noise[start + t - 1] + np.sqrt(1 - alpha**2) * eps[t]
-            candidate = best + config.search_sigmas[sample % len(config.search_sigmas)] * noise
+            candidate = best + sigmas[sample % len(sigmas)] * noise
             trial = imitate(model, env, candidate)
             if _physics_score(trial) > (best_score if improved is None else improved[1]):
                 improved = (candidate, _physics_score(trial), trial.survived_steps)
@@ -350,7 +374,7 @@ def search_in_physics(model: NPMP, env, latents: np.ndarray, config: OptimiseCon
             (best, best_score, best_end), found_better = improved, True
         scores.append(round(best_score, 3))
         if progress is not None:
-            progress(done + 1, config.search_rounds)
+            progress(done + 1, rounds)
     return (best if found_better else latents), scores
 
 

@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--relabel-rounds", type=int, default=None, help="latent optimisation's relabelling rounds (default: OptimiseConfig's)")
     parser.add_argument("--search-rounds", type=int, default=None, help="rounds of the search in physics (default: OptimiseConfig's)")
+    parser.add_argument("--wide-search-rounds", type=int, default=None,
+                        help="rounds of the second search, from further back before the fall, while the run still falls (default: OptimiseConfig's)")
+    parser.add_argument("--latents-dir", type=Path, default=None,
+                        help="save each clip's optimised and one-shot latents here as CLIP.npz (the app's replay format)")
     parser.add_argument("--relabel-tuned-law", action="store_true",
                         help="label with the experts' per-clip tuned LQR weights (default: the default weights)")
     parser.add_argument("--threads", type=int, default=2)
@@ -62,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         config = dataclasses.replace(config, relabel_rounds=args.relabel_rounds)
     if args.search_rounds is not None:
         config = dataclasses.replace(config, search_rounds=args.search_rounds)
+    if args.wide_search_rounds is not None:
+        config = dataclasses.replace(config, wide_search_rounds=args.wide_search_rounds)
     records = json.loads(args.evaluation.read_text())["clips"]
     failed = [r["clip"] for r in records if r["relative_return"] is not None and r["relative_return"] < 0.5]
     if args.clips is not None:
@@ -76,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
     for clip in failed:
         result = session.optimise(clip, config)
         optimised.append({k: v for k, v in result.items() if k not in ("latents", "initial_latents")})
+        if args.latents_dir is not None:
+            from npmp_studio.experts.stage import atomic_savez
+
+            args.latents_dir.mkdir(parents=True, exist_ok=True)
+            atomic_savez(args.latents_dir / f"{clip}.npz", clip=clip, latents=result["latents"], initial_latents=result["initial_latents"])
         print(f"optimise {clip}: {result['before']['relative_return']} -> {result['after']['relative_return']} ({result['seconds']} s)", flush=True)
         if args.out is not None:  # after each clip: a long run's finished clips survive a kill
             _write_json(args.out, {"optimised": optimised, "splices": []})
