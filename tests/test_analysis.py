@@ -183,6 +183,17 @@ def test_the_report_reruns_chosen_failed_clips_and_summarises_reruns_over_first_
     out = capsys.readouterr().out
     assert "on 3 failed clips: median relative return 0.30 -> 0.85; >= 0.80 after: 2" in out
 
+    # A real (short) rerun saves each clip's latents for replay beside its record.
+    require_data()
+    out_json, latents_dir = tmp_path / "out.json", tmp_path / "latents"
+    assert report.main([str(evaluation), "--clips", "deepmimic_run", "--pairs", "0", "--threads", "1", "--relabel-rounds", "0",
+                        "--search-rounds", "1", "--wide-search-rounds", "1", "--latents-dir", str(latents_dir),
+                        "--out", str(out_json)]) == 0
+    (saved,) = json.loads(out_json.read_text())["optimised"]
+    with np.load(latents_dir / "deepmimic_run.npz") as latents:
+        assert str(latents["clip"]) == "deepmimic_run" and latents["latents"].shape == latents["initial_latents"].shape
+    assert saved["clip"] == "deepmimic_run" and len(saved["search_returns"]) == 2
+
 
 def test_labelling_runs_mix_the_experts_action_into_the_decoders(session, tmp_path):
     from npmp_studio.analysis.expert_rollout import find_expert

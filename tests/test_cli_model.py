@@ -32,6 +32,7 @@ def _data():
     (["optimize-latents", "--clip", "no_such_clip"], "has no clip 'no_such_clip'"),
     (["optimize-latents", "--clip", "cmu_007_08", "--relabel-mix", "1.5"], "--relabel-mix must be in [0, 1], got 1.5"),
     (["optimize-latents", "--clip", "cmu_007_08", "--search-rounds", "-1"], "--search-rounds >= 0"),
+    (["optimize-latents", "--clip", "cmu_007_08", "--wide-search-rounds", "-2"], "--wide-search-rounds >= 0"),
     (["splice", "cmu_007_08:0-5", "cmu_007_08:9-3"], "0 <= start < end"),
 ])
 def test_bad_arguments_exit_2_with_a_message(argv, message, capsys):
