@@ -26,7 +26,7 @@ def session():
 def test_optimisation_lowers_the_action_error_and_keeps_the_physics(session):
     from npmp_studio.analysis.optimise import OptimiseConfig
 
-    result = session.optimise("cmu_007_08", OptimiseConfig(iterations=60, relabel_rounds=0))  # eq. 10 alone
+    result = session.optimise("cmu_007_08", OptimiseConfig(iterations=60, relabel_rounds=0, search_rounds=0, wide_search_rounds=0))  # eq. 10 alone
     assert result["demonstration"] == "expert"
     assert result["after"]["action_error"] < 0.8 * result["before"]["action_error"]
     assert result["latents"].shape == result["initial_latents"].shape
@@ -151,7 +151,7 @@ def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(s
     np.testing.assert_array_equal(wide[: 51 - 45], initial[: 51 - 45])
     assert np.abs(wide[51 - 45: 51 - config.search_window] - initial[51 - 45: 51 - config.search_window]).max() > 0
     with_wide = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=2))
-    without = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0))
+    without = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=0))
     assert with_wide["search_returns"] == without["search_returns"]
     if without["after"]["normalized_length"] < 1.0:
         assert with_wide["wide_search_returns"][0] == pytest.approx(without["search_returns"][-1], abs=1e-3)

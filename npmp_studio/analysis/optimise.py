@@ -80,13 +80,14 @@ class OptimiseConfig:
     """The noise's std, in units of the prior's, sample ``k`` of a round taking ``k % 3``: on
     6 clips after 10 rounds a single std did best at 0.3 on 4, 1.0 on one, 0.1 on one."""
     search_window: int = 30
-    wide_search_rounds: int = 0
+    wide_search_rounds: int = 30
     """Rounds of a second search after the first, only while the best run still falls: the
     same (1 + n) strategy with the perturbation starting further back before the fall (sample
     ``k`` from ``wide_search_windows[(k // 3) % 3]`` steps before it), for falls whose cause lies
     earlier than ``search_window`` steps before them. It runs after the first search and keeps
-    its best, so a run with it is never below the same run without it (0: off, the default:
-    measured on the clips that still fall after 200 search rounds, docs/RESULTS.md)."""
+    its best, so a run with it is never below the same run without it (0: off). After the
+    default rounds and search, 30 of them raised 4 of 6 falling clips by 0.01-0.08 for ~10 s
+    a clip (docs/RESULTS.md); clips whose best run reaches the end skip it."""
     wide_search_windows: tuple[int, ...] = (90, 180, 360)
     relabel_tuned_law: bool = False
     """Label with the expert's per-clip tuned LQR weights (``experts.tuning``) instead of the
@@ -321,6 +322,8 @@ def optimise_clip(model: NPMP, library_path: str | Path, clip: str, nominal_dir:
             latents, record["kept"] = found, "searched"
             error_after = action_error_of(model, nominal_demo, latents)
         record["wide_search_returns"] = wide_scores
+    elif config.wide_search_rounds and progress is not None:  # nothing to widen: the run reaches the end
+        progress(total, total)
     seconds = time.perf_counter() - started
     before, after = imitate(model, env, initial), imitate(model, env, latents)
     return {

@@ -61,6 +61,8 @@ def comparison_markdown(outcome: OptimiseOutcome) -> str:
         how += f", then {record['relabel_rounds']} rounds relabelled by the expert's feedback law; {kept}"
     if record.get("search_returns"):
         how += f"; then {len(record['search_returns']) - 1} rounds of search in physics"
+        if record.get("wide_search_returns"):
+            how += f" and {len(record['wide_search_returns']) - 1} from further back before the fall"
         if record.get("kept") == "searched":
             how += " (its best kept)"
     return "\n".join([
