@@ -63,6 +63,7 @@ def main() -> None:
         result = optimise_clip(model, DEFAULT_REFERENCES, args.clip, nominal.parent, expert_returns(DEFAULT_EXPERTS_SUMMARY).get(args.clip), default)
         whole = time.perf_counter() - started
         print(f"default optimisation ({default.relabel_rounds} relabelling rounds, {default.search_rounds} search rounds, "
+              f"{default.wide_search_rounds} wide search rounds if it still falls, "
               f"gains: {result['gains']}): {whole:.1f} s = "
               f"{whole / roll:.0f} rollouts; relative return {result['before']['relative_return']} -> {result['after']['relative_return']}")
 
