@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import h5py
@@ -120,6 +121,34 @@ def test_dataset_stage_writes_files_and_resumes(tmp_path, walk_expert):
     _job(job)
     assert os.stat(out / "bc" / "cmu_007_08.h5").st_mtime_ns == stamp
     assert os.stat(out / "bc_mirrored" / "cmu_007_08.h5").st_mtime_ns == mirrored_stamp
+
+
+def test_a_subset_keeps_the_first_clip_start_and_random_start_rollouts_whole(tmp_path, walk_expert):
+    """The nested dataset of a data-size comparison: its rollouts are the larger set's, step for step."""
+    from npmp_studio.datasets.stage import FORMAT_BC, _write_h5
+    from npmp_studio.datasets.subset import main, subset_dataset
+
+    rollouts = roll_out(_reference("cmu_007_08"), walk_expert, RolloutConfig(rollouts=4, seed=3))
+    source = tmp_path / "d4"
+    _write_h5(source / "bc" / "cmu_007_08.h5", {"format": FORMAT_BC, "split": "train", "config": json.dumps(
+        {"noise_std": 0.1, "random_start_fraction": 0.5, "rollouts": 4, "seed": 3})},
+        {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__})
+    kept = subset_dataset(source, tmp_path / "d2", 2)
+    with h5py.File(source / "bc" / "cmu_007_08.h5") as f, h5py.File(tmp_path / "d2" / "bc" / "cmu_007_08.h5") as g:
+        starts, lengths = f["episode_start"][:], f["episode_length"][:]
+        # Episode 0 starts at the clip start, episode 2 at a random step: the subset is those two.
+        np.testing.assert_array_equal(g["episode_seed"][:], f["episode_seed"][:][[0, 2]])
+        np.testing.assert_array_equal(g["episode_start"][:], [0, lengths[0]])
+        rows = np.r_[starts[0]:starts[0] + lengths[0], starts[2]:starts[2] + lengths[2]]
+        np.testing.assert_array_equal(g["mean_action"][:], f["mean_action"][:][rows])
+        np.testing.assert_array_equal(g["proprio"][:], f["proprio"][:][rows])
+        assert kept == {"cmu_007_08": len(rows)}
+        assert json.loads(g.attrs["config"])["rollouts"] == 2 and g.attrs["split"] == "train"
+    # More rollouts than the source holds, or a bad argument: a clear error, nothing written.
+    with pytest.raises(ValueError, match="fewer than"):
+        subset_dataset(source, tmp_path / "d6", 6)
+    assert not list((tmp_path / "d6" / "bc").glob("*"))
+    assert main([str(source), str(tmp_path / "d0"), "many"]) == 2
 
 
 def test_dataset_stage_uses_a_shipped_nominal_where_the_work_folder_has_no_expert(tmp_path, walk_expert):
