@@ -1,4 +1,4 @@
-"""NPMP Studio: ``python app.py [--host H] [--port P] [--library PATH] [--model PATH]``.
+"""NPMP Studio: ``python app.py [--host H] [--port P] [--library PATH] [--model PATH] [--search-rounds N] ...``.
 
 Serves the app in the browser (http://127.0.0.1:8080 by default): with the shipped model, the
 NPMP-driven simulated humanoid on the references library; without a model file, the library
@@ -12,6 +12,7 @@ from pathlib import Path
 
 import tyro
 
+from npmp_studio.analysis.optimise import OptimiseConfig
 from npmp_studio.app.viewer import DEFAULT_HOST, DEFAULT_PORT, run_app
 from npmp_studio.errors import LibraryError
 from npmp_studio.facade import DEFAULT_MODEL
@@ -30,12 +31,25 @@ class AppArgs:
     assets/library.h5 without."""
     model: Path = DEFAULT_MODEL
     """Trained NPMP; the library viewer alone when the file does not exist."""
+    relabel_rounds: int = OptimiseConfig.relabel_rounds
+    """The Optimise button's rounds of relabelling by the expert after the fit (0: paper eq. 10 alone)."""
+    search_rounds: int = OptimiseConfig.search_rounds
+    """The Optimise button's rounds of search in physics after the relabelling (0: none)."""
+    wide_search_rounds: int = OptimiseConfig.wide_search_rounds
+    """Rounds of the second search from further back, only while the best run still falls (0: none).
+    The defaults are the full optimisation (one to two minutes a clip on 2 cores); fewer rounds
+    answer sooner and track less well (docs/RESULTS.md, latent tools)."""
 
 
 def main() -> None:
     args = tyro.cli(AppArgs)
     try:
-        run_app(args.library, model=args.model, host=args.host, port=args.port)
+        optimise = OptimiseConfig(relabel_rounds=args.relabel_rounds, search_rounds=args.search_rounds,
+                                  wide_search_rounds=args.wide_search_rounds)
+    except ValueError as error:
+        raise SystemExit(f"app.py: {error}") from None
+    try:
+        run_app(args.library, model=args.model, host=args.host, port=args.port, optimise_config=optimise)
     except LibraryError as error:
         raise SystemExit(f"app.py: {error}") from None
 

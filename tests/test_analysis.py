@@ -98,7 +98,7 @@ def test_relabelling_uses_the_default_law_unless_asked_for_the_tuned_one(session
 
     clip = "deepmimic_kick"  # 46 steps
     assert nominal_weights(session.nominal_dir, clip) is not None
-    config = OptimiseConfig(iterations=5, relabel_rounds=1, relabel_iterations=5)
+    config = OptimiseConfig(iterations=5, relabel_rounds=1, relabel_iterations=5, search_rounds=0, wide_search_rounds=0)  # the labels only
     sources = {}
     for tuned in (False, True):
         result = optimise_clip(session.model, session.library_path, clip, session.nominal_dir, session.expert_returns.get(clip),

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from npmp_studio.analysis.optimise import run_summary
+from npmp_studio.analysis.optimise import OptimiseConfig, run_summary
 from npmp_studio.analysis.session import LatentSession
 from npmp_studio.app.imitation_panel import FAILED_MARK, rollout_markdown
 from npmp_studio.app.rollout import FAILED_RELATIVE_RETURN, ONE_SHOT, OPTIMISED, SPLICE, Rollout
@@ -48,9 +48,16 @@ def write_small_library(path: Path) -> Path:
     return path
 
 
+QUICK_OPTIMISE = OptimiseConfig(relabel_rounds=1, search_rounds=2, wide_search_rounds=0)
+"""The Optimise button with fewer rounds (``app.py --relabel-rounds 1 --search-rounds 2
+--wide-search-rounds 0``): these tests check the app's side (a worker, the before/after table,
+the optimised run played); what the default optimisation reaches is test_analysis's and
+docs/RESULTS.md's. The default took 70 s here and 300 s in the browser test on a slow machine."""
+
+
 def open_model_app(library: Path) -> StudioApp:
     session = LatentSession(DEFAULT_MODEL, library, DEFAULT_EXPERTS_SUMMARY, DEFAULT_NOMINAL_DIR)
-    return StudioApp(Studio(library), model=session, port=free_port())
+    return StudioApp(Studio(library), model=session, port=free_port(), optimise_config=QUICK_OPTIMISE)
 
 
 @pytest.fixture(scope="module")
@@ -185,6 +192,7 @@ def test_optimising_runs_in_the_background_then_plays_the_optimised_rollout(app,
     assert rollout is outcome.rollout and rollout.source == OPTIMISED and session.playback.playing
     assert set(session.rollouts) >= {ONE_SHOT, OPTIMISED}
     np.testing.assert_allclose(rollout.latents, outcome.result["latents"])
+    assert len(outcome.result["search_returns"]) == 1 + QUICK_OPTIMISE.search_rounds  # the start, then the app's rounds
     # The optimised rollout is LatentSession.imitate with the optimised latents.
     np.testing.assert_allclose(rollout.qpos, direct.imitate(WALK, latents=outcome.result["latents"]).qpos, atol=1e-9)
     comparison = session.imitation.comparison.content

@@ -88,3 +88,13 @@ def test_references_refuses_bad_settings_before_any_work(tmp_path, capsys):
     assert main(["references", "--time-scale", "0.5", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
     assert "--time-scale" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_app_refuses_a_bad_optimisation_setting_before_serving():
+    from npmp_studio.facade import REPO_ROOT
+
+    out = subprocess.run([sys.executable, str(REPO_ROOT / "app.py"), "--search-rounds", "-1"], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode != 0
+    assert "app.py: OptimiseConfig: search_rounds must be >= 0, got -1" in out.stderr
+    assert "NPMP Studio on" not in out.stdout  # nothing was served

@@ -99,6 +99,17 @@ class OptimiseConfig:
     """Rows per Adam step, drawn at random (0: all rows; their number grows every round). 256
     made the rounds 2-3x faster but scored lower on 3 of 4 clips (cmu_005_01 0.89 -> 0.64)."""
 
+    def __post_init__(self) -> None:
+        minimum = {"iterations": 1, "relabel_rounds": 0, "relabel_iterations": 1, "relabel_rollouts": 1,
+                   "search_rounds": 0, "search_samples": 1, "wide_search_rounds": 0, "label_batch": 0}
+        for name, low in minimum.items():
+            if getattr(self, name) < low:
+                raise ValueError(f"OptimiseConfig: {name} must be >= {low}, got {getattr(self, name)}")
+        if not 0.0 <= self.relabel_mix <= 1.0:
+            raise ValueError(f"OptimiseConfig: relabel_mix must be in [0, 1], got {self.relabel_mix}")
+        if self.learning_rate <= 0 or self.prior_weight < 0 or self.relabel_noise < 0:
+            raise ValueError("OptimiseConfig: learning_rate must be > 0, prior_weight and relabel_noise >= 0")
+
 
 class OptimisationCancelled(Exception):
     """``should_stop`` said stop: the latents were left unfinished and not run in physics."""

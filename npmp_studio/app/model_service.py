@@ -27,7 +27,7 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
-from npmp_studio.analysis.optimise import Progress, StopCheck
+from npmp_studio.analysis.optimise import OptimiseConfig, Progress, StopCheck
 from npmp_studio.analysis.pca import LatentProjection
 from npmp_studio.analysis.session import LatentSession, projection_path
 from npmp_studio.app.rollout import ONE_SHOT, OPTIMISED, Rollout
@@ -118,8 +118,12 @@ def _unit_box(tracks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 class ModelService:
     """Thread-safe façade of one :class:`LatentSession` for all tabs of the app."""
 
-    def __init__(self, session: LatentSession, *, workers: int = _WORKERS) -> None:
+    def __init__(self, session: LatentSession, *, workers: int = _WORKERS,
+                 optimise_config: OptimiseConfig = OptimiseConfig()) -> None:
         self.session = session
+        self.optimise_config = optimise_config
+        """What the Optimise button runs (the default: the full optimisation; ``app.py``'s
+        ``--relabel-rounds`` / ``--search-rounds`` / ``--wide-search-rounds`` trade quality for time)."""
         self.clips: list[str] = session.clip_names()
         self.categories: dict[str, str] = {info.name: info.category for info in session.library.infos()}
         self._executor = ThreadPoolExecutor(
@@ -215,7 +219,7 @@ class ModelService:
             return cached
         one_shot = self.one_shot(clip)
         with self._optimise_lock:
-            result = self.session.optimise(clip, should_stop=should_stop, progress=progress)
+            result = self.session.optimise(clip, self.optimise_config, should_stop=should_stop, progress=progress)
         run = self.session.imitate(clip, latents=result["latents"])
         rollout = Rollout.from_imitation(
             self.reference(clip), run, result["latents"], source=OPTIMISED,

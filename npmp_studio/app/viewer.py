@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 
 import viser
 
+from npmp_studio.analysis.optimise import OptimiseConfig
 from npmp_studio.app.geoms import body_meshes
 from npmp_studio.app.lighting import configure_lighting
 from npmp_studio.app.model_service import ModelService
@@ -72,6 +73,7 @@ class StudioApp:
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         rate_hz: float = DEFAULT_RATE_HZ,
+        optimise_config: OptimiseConfig = OptimiseConfig(),
     ) -> None:
         if rate_hz <= 0.0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
@@ -97,7 +99,7 @@ class StudioApp:
                     f"the model's library {model.library_path} lacks {len(missing)} clips of the "
                     f"browsed library {studio.library_path}, e.g. {missing[0]!r}; open both on one file"
                 )
-            self.model = ModelService(model)
+            self.model = ModelService(model, optimise_config=optimise_config)
         self.server: viser.ViserServer | None = None
         self.sessions: dict[int, ViewerSession] = {}
         """{client id: session} of the tabs connected now."""
@@ -217,6 +219,7 @@ def build_app(
     model: str | Path | None = DEFAULT_MODEL,
     host: str = DEFAULT_HOST,
     port: int = DEFAULT_PORT,
+    optimise_config: OptimiseConfig = OptimiseConfig(),
 ) -> StudioApp:
     """The app (not started) on a library and, when there is one, a trained model.
 
@@ -239,7 +242,7 @@ def build_app(
         from npmp_studio.analysis.session import LatentSession
 
         session = LatentSession(model, library, DEFAULT_EXPERTS_SUMMARY, DEFAULT_NOMINAL_DIR)
-    return StudioApp(Studio(library), model=session, host=host, port=port)
+    return StudioApp(Studio(library), model=session, host=host, port=port, optimise_config=optimise_config)
 
 
 def run_app(
@@ -248,9 +251,10 @@ def run_app(
     model: str | Path | None = DEFAULT_MODEL,
     host: str = DEFAULT_HOST,
     port: int = DEFAULT_PORT,
+    optimise_config: OptimiseConfig = OptimiseConfig(),
 ) -> None:
     """Serve :func:`build_app`'s app until Ctrl-C."""
-    app = build_app(library, model=model, host=host, port=port).start()
+    app = build_app(library, model=model, host=host, port=port, optimise_config=optimise_config).start()
     source = "library" if app.model is None else f"model {app.model.session.model_path} on"
     print(f"NPMP Studio on {app.url} ({source} {app.library_path}); Ctrl-C to stop")
     try:
