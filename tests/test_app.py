@@ -1,4 +1,4 @@
-"""The viewer app without a browser: geoms to meshes, clip browsing, and playback moving nodes."""
+"""The viewer app without a browser: geoms to shape instances, clip browsing, and playback moving the body."""
 
 from __future__ import annotations
 
@@ -8,11 +8,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-import trimesh
 import trimesh.transformations as tft
 
 from npmp_studio.app.clip_browser import ALL, NO_MATCH, clip_markdown, filter_clips
-from npmp_studio.app.geoms import body_meshes, geom_mesh
+from npmp_studio.app.geoms import humanoid_instances, unit_mesh
 from npmp_studio.app.playback import Playback
 from npmp_studio.app.viewer import TITLE, StudioApp
 from npmp_studio.clips.library import write_library
@@ -85,30 +84,35 @@ def app(library_path):
     app.stop()
 
 
-def posed_vertices(meshes: dict[int, trimesh.Trimesh], data: mujoco.MjData) -> np.ndarray:
-    """(V, 3) world vertices of every body mesh at ``data``'s pose."""
-    points = []
-    for body_id, mesh in meshes.items():
-        transform = tft.quaternion_matrix(data.xquat[body_id])
-        transform[:3, 3] = data.xpos[body_id]
-        points.append(trimesh.transform_points(mesh.vertices, transform))
-    return np.concatenate(points)
+def posed_vertices(model: mujoco.MjModel, data: mujoco.MjData) -> dict[int, np.ndarray]:
+    """{geom id: (V, 3) world vertices of all its instances} at ``data``'s pose, built the way
+    three.js draws an instance: scale, then rotate, then translate."""
+    points: dict[int, list[np.ndarray]] = {}
+    for shape, instances in humanoid_instances(model).items():
+        vertices = np.asarray(unit_mesh(shape).vertices)
+        positions, wxyzs = instances.poses(model, data)
+        for k, geom_id in enumerate(instances.geom_ids):
+            rotation = tft.quaternion_matrix(wxyzs[k])[:3, :3]
+            points.setdefault(int(geom_id), []).append((vertices * instances.scales[k]) @ rotation.T + positions[k])
+    return {geom_id: np.concatenate(parts) for geom_id, parts in points.items()}
 
 
-# --- geoms to meshes ------------------------------------------------------------------------
+# --- geoms to shape instances -----------------------------------------------------------------
 
 
-def test_every_walker_body_with_geoms_gets_one_mesh():
+def test_every_walker_geom_is_drawn_and_capsules_are_a_cylinder_and_two_caps():
     body = load_humanoid()
     model = body.model
-    meshes = body_meshes(model)
-    plane = int(mujoco.mjtGeom.mjGEOM_PLANE)
-    expected = {int(model.geom_bodyid[g]) for g in range(model.ngeom) if model.geom_type[g] != plane}
-    assert set(meshes) == expected
-    assert body.root_body_id in meshes and 0 not in meshes  # the world's floor is a grid
-    assert len(meshes) == 32
-    root_colour = meshes[body.root_body_id].visual.vertex_colors[0]
-    assert tuple(root_colour) == (178, 128, 77, 255)  # the walker's material, as MuJoCo draws it
+    instances = humanoid_instances(model)
+    plane, capsule = int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    drawn = np.concatenate([inst.geom_ids for inst in instances.values()])
+    assert set(drawn.tolist()) == {g for g in range(model.ngeom) if model.geom_type[g] != plane}  # the floor is a grid
+    for g in set(drawn.tolist()):
+        assert (drawn == g).sum() == (3 if model.geom_type[g] == capsule else 1)
+    bodies = {int(b) for inst in instances.values() for b in inst.body_ids}
+    assert body.root_body_id in bodies and 0 not in bodies and len(bodies) == 32
+    root = instances["sphere"].colors[instances["sphere"].body_ids == body.root_body_id][0]
+    assert tuple(root) == (178, 128, 77)  # the walker's material, as MuJoCo draws it
 
 
 def test_standing_humanoid_is_as_tall_as_the_model_and_on_the_floor():
@@ -116,7 +120,7 @@ def test_standing_humanoid_is_as_tall_as_the_model_and_on_the_floor():
     data = body.new_data()
     data.qpos[:] = body.standing_qpos()
     mujoco.mj_kinematics(body.model, data)
-    points = posed_vertices(body_meshes(body.model), data)
+    points = np.concatenate(list(posed_vertices(body.model, data).values()))
     low, high = points.min(axis=0), points.max(axis=0)
     # The CMU 2020 walker's head capsule tops out at 2.0 m; its toes touch z = 0.
     assert 1.6 < high[2] - low[2] < 2.1
@@ -124,19 +128,23 @@ def test_standing_humanoid_is_as_tall_as_the_model_and_on_the_floor():
     assert 1.8 < high[1] - low[1] < 2.3  # arm span of the T-pose along y
 
 
-def test_each_geom_mesh_sits_where_mujoco_puts_the_geom():
+def test_each_geom_is_drawn_where_mujoco_puts_it_with_its_size():
     body = load_humanoid()
     model, data = body.model, body.new_data()
     data.qpos[:] = body.standing_qpos()
     data.qpos[body.joint_qpos_adr] = 0.3  # bend every joint so rotations matter
     mujoco.mj_forward(model, data)
-    for geom_id in range(1, model.ngeom):
-        mesh = geom_mesh(model, geom_id)
-        body_id = model.geom_bodyid[geom_id]
-        transform = tft.quaternion_matrix(data.xquat[body_id])
-        transform[:3, 3] = data.xpos[body_id]
-        centre = trimesh.transform_points(mesh.vertices, transform).mean(axis=0)
-        np.testing.assert_allclose(centre, data.geom_xpos[geom_id], atol=2e-3)
+    for geom_id, points in posed_vertices(model, data).items():
+        np.testing.assert_allclose(points.mean(axis=0), data.geom_xpos[geom_id], atol=2e-3)
+        # In the geom's own frame the drawn points reach its size along each axis.
+        local = (points - data.geom_xpos[geom_id]) @ data.geom_xmat[geom_id].reshape(3, 3)
+        radius, half = model.geom_size[geom_id][:2]
+        if model.geom_type[geom_id] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            np.testing.assert_allclose(np.abs(local[:, 2]).max(), radius + half, rtol=1e-3)
+            np.testing.assert_allclose(np.linalg.norm(local[:, :2], axis=1).max(), radius, rtol=1e-3)
+        else:
+            np.testing.assert_allclose(np.abs(local).max(axis=0), model.geom_size[geom_id][:3] if
+                                       model.geom_type[geom_id] != mujoco.mjtGeom.mjGEOM_SPHERE else [radius] * 3, rtol=2e-2)
 
 
 # --- browsing ---------------------------------------------------------------------------------

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from npmp_studio.app.drive_panel import DrivePanel, floor_point
-from npmp_studio.app.geoms import body_meshes
 from npmp_studio.facade import DEFAULT_MODEL
 from npmp_studio.humanoid import load_humanoid
 from npmp_studio.reuse.env import ReuseEnvConfig
@@ -39,7 +38,7 @@ def test_drive_panel_runs_a_policy_live_and_follows_the_target(tmp_path):
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     latents, errors = [], []
     try:
-        panel = DrivePanel(server, body=body, meshes=body_meshes(body.model), policies={"go_to_target": path},
+        panel = DrivePanel(server, body=body, policies={"go_to_target": path},
                            on_latent=latents.append, on_error=errors.append)
         panel.start("go_to_target")
         panel.set_target_xy([2.0, 0.5])

@@ -1,7 +1,7 @@
 """The browser app (viser): UI code only, over :class:`npmp_studio.facade.Studio` and, with a
 trained model, :class:`npmp_studio.analysis.session.LatentSession`.
 
-One module per concern: ``geoms`` (MuJoCo geoms to trimesh), ``scene`` (body nodes posed from
+One module per concern: ``geoms`` (MuJoCo geoms as instances of unit shapes), ``scene`` (the humanoid posed from
 qpos), ``playback`` (clip time), ``rollout`` (what plays: a simulated run and its reference
 ghost), ``model_service`` (the model shared by all tabs, its caches and worker threads),
 ``clip_browser``, ``transport``, ``camera``, ``imitation_panel``, ``latent_view`` and

@@ -1,13 +1,13 @@
 """Colour each body of the shown humanoid by how far it is from the reference at this frame
 (:mod:`npmp_studio.analysis.body_error`: green under 5 cm, yellow, red from 30 cm).
 
-A node's colour is sent only when its quantised error level changes, so a steady rollout costs
+A body's colour is sent only when its quantised error level changes, so a steady rollout costs
 no traffic; turning the colouring off puts the bodies' own colours back.
 
 Usage::
 
     colouring = BodyColouring(scene, body.model)
-    colouring.apply(sim_qpos, ref_qpos)     # (nq,) each; colours the nodes
+    colouring.apply(sim_qpos, ref_qpos)     # (nq,) each; colours the bodies
     colouring.restore()                     # the material colours again
 """
 
@@ -26,7 +26,7 @@ def legend_markdown(scale: ErrorColourScale = ErrorColourScale()) -> str:
 
 
 class BodyColouring:
-    """Error colours on the nodes of one :class:`HumanoidScene` (not thread-safe: call it under
+    """Error colours on the bodies of one :class:`HumanoidScene` (not thread-safe: call it under
     the tab's lock)."""
 
     def __init__(self, scene: HumanoidScene, model: mujoco.MjModel, scale: ErrorColourScale = ErrorColourScale()) -> None:
@@ -34,7 +34,7 @@ class BodyColouring:
         self._model = model
         self._data = mujoco.MjData(model)
         self.scale = scale
-        self._own = {body_id: tuple(node.color) for body_id, node in scene.nodes.items()}
+        self._own = scene.body_colours()
         """{body id: its material colour}, to restore."""
         self._levels: np.ndarray | None = None
         self.errors_cm: np.ndarray | None = None
@@ -45,20 +45,20 @@ class BodyColouring:
         return self._levels is not None
 
     def apply(self, qpos: np.ndarray, reference_qpos: np.ndarray) -> None:
-        """Colour the nodes by the error between ``qpos`` and ``reference_qpos`` (nq,)."""
+        """Colour the bodies by the error between ``qpos`` and ``reference_qpos`` (nq,)."""
         ids = self._scene.body_ids
         errors = body_position_errors_cm(self._model, qpos, reference_qpos, ids, data=self._data)
         levels = error_levels(errors, self.scale)
         colours = error_colours(errors, self.scale)
-        for k, body_id in enumerate(ids):
-            if self._levels is None or levels[k] != self._levels[k]:
-                self._scene.nodes[body_id].color = tuple(int(c) for c in colours[k])
+        changed = {int(body_id): tuple(int(c) for c in colours[k]) for k, body_id in enumerate(ids)
+                   if self._levels is None or levels[k] != self._levels[k]}
+        if changed:
+            self._scene.set_body_colours(changed)
         self._levels, self.errors_cm = levels, errors
 
     def restore(self) -> None:
-        """Give every node its own colour back (no-op when not coloured)."""
+        """Give every body its own colour back (no-op when not coloured)."""
         if self._levels is None:
             return
-        for body_id, node in self._scene.nodes.items():
-            node.color = self._own[body_id]
+        self._scene.set_body_colours(self._own)
         self._levels = self.errors_cm = None

@@ -8,7 +8,7 @@ time when the CPU allows); a fall restarts the episode. Everything the panel dra
 
 Usage::
 
-    panel = DrivePanel(client, body=body, meshes=meshes, policies={"go_to_target": path},
+    panel = DrivePanel(client, body=body, policies={"go_to_target": path},
                        on_latent=latent_view.set_marker)
     panel.start("go_to_target")     # as the Start button does
     panel.stop()
@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import trimesh
 import viser
 
 from npmp_studio.app.scene import HumanoidScene
@@ -63,7 +62,6 @@ class DrivePanel:
         target: viser.ClientHandle | viser.ViserServer,
         *,
         body: Humanoid,
-        meshes: dict[int, trimesh.Trimesh],
         policies: dict[str, Path],
         on_latent: Callable[[np.ndarray | None], None] | None = None,
         on_start: Callable[[], None] | None = None,
@@ -79,7 +77,7 @@ class DrivePanel:
         self._running = threading.Event()
         self.driver: Driver | None = None
         self.last_frame: DriveFrame | None = None
-        self.humanoid = HumanoidScene(self._scene, body.model, meshes, root_body_id=body.root_body_id,
+        self.humanoid = HumanoidScene(self._scene, body.model, root_body_id=body.root_body_id,
                                       prefix=node_prefix, color=DRIVE_COLOUR)
         self.humanoid.set_visible(False)
         self.marker = self._scene.add_icosphere(f"{node_prefix}_target", radius=0.15, color=TARGET_COLOUR, visible=False)

@@ -6,7 +6,7 @@ UI only: :class:`SessionTools` runs the simulation on a worker and hands the run
 
 Usage::
 
-    view = ExpertView(client.gui, client.scene, body.model, meshes, root_body_id=..., prefix="/humanoid")
+    view = ExpertView(client.gui, client.scene, body.model, root_body_id=..., prefix="/humanoid")
     view.set_available(True, "deepmimic_walk")
     view.show(run)             # ExpertRun
     view.pose(frame)           # each frame while shown
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-import trimesh
 import viser
 
 from npmp_studio.analysis.expert_rollout import ExpertRun
@@ -40,7 +39,6 @@ class ExpertView:
         gui: viser.GuiApi,
         scene: viser.SceneApi,
         model: mujoco.MjModel,
-        meshes: dict[int, trimesh.Trimesh],
         *,
         root_body_id: int,
         prefix: str,
@@ -48,7 +46,7 @@ class ExpertView:
         self.checkbox = gui.add_checkbox(CHECKBOX_LABEL, initial_value=False, disabled=True,
                                          hint="The clip's feedback expert, run in physics from the clip's start")
         self.status = gui.add_markdown("")
-        self.body = HumanoidScene(scene, model, meshes, root_body_id=root_body_id, prefix=prefix + EXPERT_SUFFIX,
+        self.body = HumanoidScene(scene, model, root_body_id=root_body_id, prefix=prefix + EXPERT_SUFFIX,
                                   color=EXPERT_COLOUR, opacity=EXPERT_OPACITY)
         self.body.set_visible(False)
         self.run: ExpertRun | None = None

@@ -1,68 +1,43 @@
-"""MuJoCo geoms to trimesh: one function per geom kind, one combined mesh per body.
+"""The humanoid's geoms as instances of three unit shapes, for batched drawing.
 
-Every mesh is expressed in its body's frame, so a scene node posed at ``data.xpos[b]`` /
-``data.xquat[b]`` draws the body where MuJoCo has it.
+One viser node per body cost two messages per body a pose (32 bodies: 10 ms a pose on a
+2-core machine, most of it in viser's per-attribute checks; docs/RESULTS.md, "App start-up"):
+at 33 frames a second two humanoids kept a core busy and slowed every job beside playback. As
+instances of a unit sphere, a unit cylinder and a unit box, a humanoid is 3 nodes and 6
+messages a pose. A capsule is a cylinder and two sphere caps, an ellipsoid a scaled sphere.
 
 Usage::
 
-    body = load_humanoid()
-    meshes = body_meshes(body.model)          # {body_id: trimesh.Trimesh}, walker bodies only
-    meshes[body.root_body_id].bounds          # (2, 3) in metres, root-body frame
+    instances = humanoid_instances(body.model)     # {"sphere": ShapeInstances, ...}
+    positions, wxyzs = instances["sphere"].poses(data)   # world poses after mj_kinematics
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 import trimesh
-import trimesh.transformations as tft
 
 _SPHERE_SUBDIVISIONS = 2
-_CAPSULE_SECTIONS = (8, 16)
-"""(latitude, longitude) sections of a capsule."""
+_CYLINDER_SECTIONS = 16
 _MUJOCO_DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0])
 """``geom_rgba`` when a geom sets none; MuJoCo then draws its material's colour instead."""
 
-
-def capsule_mesh(size: np.ndarray) -> trimesh.Trimesh:
-    """Capsule along local z. ``size`` (3,): ``[radius, half_length, unused]``."""
-    return trimesh.creation.capsule(
-        height=2.0 * float(size[1]), radius=float(size[0]), count=_CAPSULE_SECTIONS
-    )
+SHAPES = ("sphere", "cylinder", "box")
 
 
-def sphere_mesh(size: np.ndarray) -> trimesh.Trimesh:
-    """Sphere. ``size`` (3,): ``[radius, unused, unused]``."""
-    return trimesh.creation.icosphere(subdivisions=_SPHERE_SUBDIVISIONS, radius=float(size[0]))
-
-
-def ellipsoid_mesh(size: np.ndarray) -> trimesh.Trimesh:
-    """Ellipsoid. ``size`` (3,): semi-axes along local x, y, z."""
-    mesh = trimesh.creation.icosphere(subdivisions=_SPHERE_SUBDIVISIONS, radius=1.0)
-    mesh.apply_scale(np.asarray(size[:3], dtype=float))
-    return mesh
-
-
-def box_mesh(size: np.ndarray) -> trimesh.Trimesh:
-    """Box. ``size`` (3,): half extents along local x, y, z."""
-    return trimesh.creation.box(extents=2.0 * np.asarray(size[:3], dtype=float))
-
-
-def cylinder_mesh(size: np.ndarray) -> trimesh.Trimesh:
-    """Cylinder along local z. ``size`` (3,): ``[radius, half_length, unused]``."""
-    return trimesh.creation.cylinder(radius=float(size[0]), height=2.0 * float(size[1]))
-
-
-GEOM_MESHERS: dict[int, Callable[[np.ndarray], trimesh.Trimesh]] = {
-    int(mujoco.mjtGeom.mjGEOM_CAPSULE): capsule_mesh,
-    int(mujoco.mjtGeom.mjGEOM_SPHERE): sphere_mesh,
-    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): ellipsoid_mesh,
-    int(mujoco.mjtGeom.mjGEOM_BOX): box_mesh,
-    int(mujoco.mjtGeom.mjGEOM_CYLINDER): cylinder_mesh,
-}
-"""Geom types drawn as body meshes. Planes are left out: the viewer draws a grid instead."""
+def unit_mesh(shape: str) -> trimesh.Trimesh:
+    """The shape an instance scales: radius 1 sphere, radius 1 cylinder along z from -1 to 1,
+    box with half extents 1."""
+    if shape == "sphere":
+        return trimesh.creation.icosphere(subdivisions=_SPHERE_SUBDIVISIONS, radius=1.0)
+    if shape == "cylinder":
+        return trimesh.creation.cylinder(radius=1.0, height=2.0, sections=_CYLINDER_SECTIONS)
+    if shape == "box":
+        return trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    raise ValueError(f"unknown shape {shape!r}; one of {SHAPES}")
 
 
 def geom_rgba(model: mujoco.MjModel, geom_id: int) -> np.ndarray:
@@ -78,40 +53,65 @@ def geom_rgba(model: mujoco.MjModel, geom_id: int) -> np.ndarray:
     return rgba
 
 
-def geom_mesh(model: mujoco.MjModel, geom_id: int) -> trimesh.Trimesh | None:
-    """One geom as a coloured mesh in its body's frame, or None for kinds not drawn."""
-    mesher = GEOM_MESHERS.get(int(model.geom_type[geom_id]))
-    if mesher is None:
-        return None
-    mesh = mesher(model.geom_size[geom_id])
-    transform = tft.quaternion_matrix(model.geom_quat[geom_id])  # wxyz, as MuJoCo stores it
-    transform[:3, 3] = model.geom_pos[geom_id]
-    mesh.apply_transform(transform)
-    rgba_u8 = np.round(255.0 * np.clip(geom_rgba(model, geom_id), 0.0, 1.0)).astype(np.uint8)
-    mesh.visual.vertex_colors = np.tile(rgba_u8, (len(mesh.vertices), 1))
-    return mesh
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of (N, 4) wxyz quaternions, row by row."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
 
 
-def body_meshes(model: mujoco.MjModel) -> dict[int, trimesh.Trimesh]:
-    """{body id: one mesh of all its drawable, visible geoms}, in the body's frame.
+@dataclass(frozen=True)
+class ShapeInstances:
+    """The instances of one unit shape that draw a model's geoms."""
 
-    Bodies with nothing to draw (the world with its floor plane, geom-less bodies) are absent.
-    Geoms with zero alpha are skipped.
-    """
-    parts: dict[int, list[trimesh.Trimesh]] = {}
+    geom_ids: np.ndarray
+    """(N,) the geom each instance draws (a capsule has three)."""
+    offsets_m: np.ndarray
+    """(N,) where the instance sits along its geom's local z (a capsule's caps: +-half length)."""
+    scales: np.ndarray
+    """(N, 3) the unit shape's per-axis scale."""
+    colors: np.ndarray
+    """(N, 3) uint8, the geom's colour as MuJoCo draws it."""
+    body_ids: np.ndarray
+    """(N,) the body of each instance's geom."""
+
+    def poses(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (N, 3) and wxyz orientations (N, 4) at ``data``'s kinematics."""
+        axes = data.geom_xmat[self.geom_ids].reshape(-1, 3, 3)[:, :, 2]
+        positions = data.geom_xpos[self.geom_ids] + axes * self.offsets_m[:, None]
+        wxyzs = quat_multiply(data.xquat[self.body_ids], model.geom_quat[self.geom_ids])
+        return positions, wxyzs
+
+
+def humanoid_instances(model: mujoco.MjModel) -> dict[str, ShapeInstances]:
+    """{shape: its instances} for every visible sphere, capsule, ellipsoid, cylinder and box geom
+    (planes, meshes and zero-alpha geoms are not drawn: the viewer draws the floor as a grid)."""
+    rows: dict[str, list[tuple[int, float, tuple[float, float, float]]]] = {shape: [] for shape in SHAPES}
     for geom_id in range(model.ngeom):
         if geom_rgba(model, geom_id)[3] <= 0.0:
             continue
-        mesh = geom_mesh(model, geom_id)
-        if mesh is not None:
-            parts.setdefault(int(model.geom_bodyid[geom_id]), []).append(mesh)
-    return {
-        body_id: meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
-        for body_id, meshes in sorted(parts.items())
-    }
-
-
-def body_name(model: mujoco.MjModel, body_id: int) -> str:
-    """MuJoCo's name of a body without the ``walker/`` prefix, safe as a scene-node name."""
-    name = model.body(body_id).name or f"body{body_id}"
-    return name.split("/")[-1]
+        kind, size = int(model.geom_type[geom_id]), model.geom_size[geom_id]
+        radius, half = float(size[0]), float(size[1])
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            rows["sphere"].append((geom_id, 0.0, (radius, radius, radius)))
+        elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+            rows["sphere"].append((geom_id, 0.0, tuple(float(x) for x in size[:3])))
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            rows["cylinder"].append((geom_id, 0.0, (radius, radius, half)))
+            rows["sphere"] += [(geom_id, -half, (radius, radius, radius)), (geom_id, half, (radius, radius, radius))]
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            rows["cylinder"].append((geom_id, 0.0, (radius, radius, half)))
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            rows["box"].append((geom_id, 0.0, tuple(float(x) for x in size[:3])))
+    instances = {}
+    for shape, shape_rows in rows.items():
+        if not shape_rows:
+            continue
+        geom_ids = np.array([r[0] for r in shape_rows], dtype=int)
+        colors = np.array([np.round(255.0 * np.clip(geom_rgba(model, g)[:3], 0.0, 1.0)) for g in geom_ids], dtype=np.uint8)
+        instances[shape] = ShapeInstances(geom_ids, np.array([r[1] for r in shape_rows]),
+                                          np.array([r[2] for r in shape_rows]), colors,
+                                          np.asarray(model.geom_bodyid[geom_ids], dtype=int))
+    return instances

@@ -7,7 +7,7 @@ worker threads and its result is applied under the tab's lock when it arrives.
 
 Usage::
 
-    session = ViewerSession(client, body=body, meshes=meshes, clips=clips,
+    session = ViewerSession(client, body=body, clips=clips,
                             categories=categories, references=studio.reference, model=service)
     session.pick("cmu_002_01")     # returns at once; the simulation plays when it arrives
     session.tick(1.0 / 30.0)       # the app's clock, each period
@@ -22,7 +22,6 @@ import time
 from typing import Callable, TypeVar
 
 import numpy as np
-import trimesh
 import viser
 
 from npmp_studio.app.camera import FollowCamera
@@ -74,7 +73,6 @@ class ViewerSession:
         target: viser.ClientHandle | viser.ViserServer,
         *,
         body: Humanoid,
-        meshes: dict[int, trimesh.Trimesh],
         clips: list[ClipInfo],
         categories: list[str],
         references: Callable[[str], ReferenceTrajectory],
@@ -117,7 +115,7 @@ class ViewerSession:
         with gui.add_folder("View"):
             self.follow = FollowCamera(gui, getattr(target, "camera", None))
         self.scene = HumanoidScene(
-            target.scene, body.model, meshes, root_body_id=body.root_body_id, prefix=node_prefix
+            target.scene, body.model, root_body_id=body.root_body_id, prefix=node_prefix
         )
         """The body shown: simulated with a model, else the reference."""
         self.scene.set_qpos(body.standing_qpos())
@@ -127,7 +125,7 @@ class ViewerSession:
         self.splice: SplicePanel | None = None
         if model is not None:
             self.ghost = HumanoidScene(
-                target.scene, body.model, meshes, root_body_id=body.root_body_id,
+                target.scene, body.model, root_body_id=body.root_body_id,
                 prefix=node_prefix + GHOST_SUFFIX, color=GHOST_COLOUR, opacity=GHOST_OPACITY,
             )
             self.ghost.set_visible(False)
@@ -149,11 +147,11 @@ class ViewerSession:
         """The drive mode: a high-level policy steers its own humanoid live (with a model)."""
         if model is not None and self.latent_view is not None:
             self.drive = DrivePanel(
-                target, body=body, meshes=meshes, policies=DEFAULT_HL_POLICIES, on_latent=self.latent_view.set_marker,
+                target, body=body, policies=DEFAULT_HL_POLICIES, on_latent=self.latent_view.set_marker,
                 on_start=self._drive_started, on_error=self._report, node_prefix=node_prefix + "_drive",
             )
         self.tools = SessionTools(
-            host=self, target=target, lock=self._lock, body=body, meshes=meshes, node_prefix=node_prefix,
+            host=self, target=target, lock=self._lock, body=body, node_prefix=node_prefix,
             model=model, report=self._report,
         )
         """Import, export, the expert's humanoid and error colours (``session_tools.py``)."""

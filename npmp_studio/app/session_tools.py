@@ -10,7 +10,7 @@ holds while it poses), so a tool never races the clock.
 
 Usage (what ``ViewerSession`` does)::
 
-    tools = SessionTools(host=session, target=client, lock=session_lock, body=body, meshes=meshes,
+    tools = SessionTools(host=session, target=client, lock=session_lock, body=body,
                          node_prefix="/humanoid", model=service, report=notify)
     tools.upload("walk.bvh", data)           # returns at once; the clip plays when ready
     tools.export_video("gif")                # a download arrives in the tab when rendered
@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Protocol
 
-import trimesh
 import viser
 
 from npmp_studio.analysis.body_error import ErrorColourScale
@@ -98,7 +97,6 @@ class SessionTools:
         target: viser.ClientHandle | viser.ViserServer,
         lock: threading.RLock,
         body: Humanoid,
-        meshes: dict[int, trimesh.Trimesh],
         node_prefix: str,
         model: "ModelService | None",
         report: Callable[[str], None],
@@ -137,7 +135,7 @@ class SessionTools:
             with gui.add_folder("Compare"):
                 self.colour = gui.add_checkbox(COLOUR_LABEL, initial_value=False, hint=legend_markdown(config.colours))
                 self.legend = gui.add_markdown("")
-                self.expert = ExpertView(gui, target.scene, body.model, meshes,
+                self.expert = ExpertView(gui, target.scene, body.model,
                                          root_body_id=body.root_body_id, prefix=node_prefix)
             self.colouring = BodyColouring(host.scene, body.model, config.colours)
             self.colour.on_update(lambda _event: self._repose())

@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING
 import viser
 
 from npmp_studio.analysis.optimise import OptimiseConfig
-from npmp_studio.app.geoms import body_meshes
 from npmp_studio.app.lighting import configure_lighting
 from npmp_studio.app.model_service import ModelService
 from npmp_studio.app.scene import HUMANOID_NODE, add_ground
@@ -81,7 +80,6 @@ class StudioApp:
         self.requested_port = port
         self.rate_hz = rate_hz
         self.body = load_humanoid()
-        self.meshes = body_meshes(self.body.model)
         self.clips: list[ClipInfo] = list(studio.clips())
         self.categories: list[str] = list(studio.categories())
         # The façade's library caches loaded clips behind a lock: one load shared by all tabs.
@@ -172,7 +170,6 @@ class StudioApp:
         return ViewerSession(
             target,
             body=self.body,
-            meshes=self.meshes,
             clips=self.clips,
             categories=self.categories,
             references=self.references,
