@@ -32,7 +32,7 @@ CHECKBOX_LABEL = "Show expert (simulated)"
 
 
 class ExpertView:
-    """The "Show expert" checkbox, its status line and the expert's body nodes."""
+    """The "Show expert" checkbox, its status line and the expert's humanoid."""
 
     def __init__(
         self,

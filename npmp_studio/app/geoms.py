@@ -1,10 +1,11 @@
 """The humanoid's geoms as instances of three unit shapes, for batched drawing.
 
-One viser node per body cost two messages per body a pose (32 bodies: 10 ms a pose on a
-2-core machine, most of it in viser's per-attribute checks; docs/RESULTS.md, "App start-up"):
-at 33 frames a second two humanoids kept a core busy and slowed every job beside playback. As
-instances of a unit sphere, a unit cylinder and a unit box, a humanoid is 3 nodes and 6
-messages a pose. A capsule is a cylinder and two sphere caps, an ellipsoid a scaled sphere.
+One viser node per body cost two attribute messages per body a pose (32 bodies: 11 ms a pose
+on a 2-core machine, a third of it in viser's per-attribute ``np.allclose``; docs/RESULTS.md,
+"Posing the humanoid"): at 33 frames a second a humanoid and its ghost took ~0.75 of a core from
+every job beside playback. As instances of a unit sphere, a unit cylinder and a unit box, a
+humanoid is 3 nodes and 6 messages a pose. A capsule is a cylinder and two sphere caps, an
+ellipsoid a scaled sphere.
 
 Usage::
 

@@ -62,7 +62,7 @@ class ViewerSession:
 
     ``target`` is a ``viser.ClientHandle`` (one tab) or the ``viser.ViserServer`` itself (all
     tabs; handy in tests that need no browser). Sessions sharing a target need their own
-    ``node_prefix`` (scene-tree folder of the body nodes).
+    ``node_prefix`` (scene-tree folder of the humanoid's nodes).
 
     With a model, picking a clip returns at once and the simulation arrives from a worker
     thread; ``wait()`` blocks until this tab's jobs are done (for tests and scripts).
