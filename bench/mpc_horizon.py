@@ -1,4 +1,4 @@
-"""Probe (issue 3): a clip's expert rebuilt from an MPC run with a longer horizon, against the
+"""Probe (issue 3): a clip's expert rebuilt from an MPC run with another horizon, against the
 shipped expert, the same feedback-weight selection (``experts.tuning``) on the same seeds.
 
     OPENBLAS_NUM_THREADS=1 python bench/mpc_horizon.py OUT.json HORIZON CLIP [CLIP ...]    # resumable
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.experts.ilqr import ILQRConfig
 from npmp_studio.experts.stage import ExpertConfig, atomic_savez, mpc_for_clip
 from npmp_studio.experts.tuning import tune_clip
@@ -47,9 +48,7 @@ def main(argv: list[str]) -> int:
         if any(d["clip"] == clip and d["horizon"] == horizon for d in done):
             continue
         done.append(probe(clip, horizon))
-        temp = out.with_suffix(".tmp")
-        temp.write_text(json.dumps(done, indent=1))
-        temp.replace(out)
+        write_json_atomic(out, done)
         print(json.dumps(done[-1]), flush=True)
     return 0
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.nominal import nominal_weights
@@ -93,9 +94,7 @@ def main(argv: list[str]) -> int:
         if clip in {d["clip"] for d in done}:
             continue
         done.append(probe(clip))
-        temp = out.with_suffix(".tmp")
-        temp.write_text(json.dumps(done, indent=1))
-        temp.replace(out)
+        write_json_atomic(out, done)
         print(json.dumps(done[-1]), flush=True)
     return 0
 
