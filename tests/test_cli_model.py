@@ -73,3 +73,22 @@ def test_eval_runs_on_a_freshly_imported_library_without_experts(tmp_path, small
     for record in result["clips"]:
         assert record["relative_return"] is None
         assert 0.0 <= record["normalized_length"] <= 1.0 and record["normalized_return"] >= 0.0
+
+
+def test_the_ablation_varies_the_given_base_and_names_a_bad_base_file(tmp_path, capsys):
+    import dataclasses
+
+    from npmp_studio.model import ablation
+    from npmp_studio.model.config import CPU_PRESET
+
+    base = dataclasses.replace(CPU_PRESET, mirror=False)
+    config = ablation.variant_config("latent_20", base, 7)
+    assert (config.model.latent_size, config.mirror, config.steps) == (20, False, 7)
+    assert ablation.variant_config("base", base, 7) == dataclasses.replace(base, steps=7)
+    bad = tmp_path / "base.json"
+    bad.write_text("{not json")
+    with pytest.raises(SystemExit) as exit_info:
+        ablation.main(["--base-config", str(bad), "--root", str(tmp_path), "--figure", str(tmp_path / "f.svg")])
+    assert exit_info.value.code == 2
+    assert f"--base-config {bad}" in capsys.readouterr().err
+    assert not (tmp_path / "f.svg").exists()

@@ -1,7 +1,10 @@
 """The paper's comparison (Fig. 5) on our library: variants of the training configuration, each
 trained (resumably) and evaluated by one-shot imitation in physics, train vs held-out.
 
-    python -m npmp_studio.model.ablation --steps 3000 [--variants base lfpc beta_0.01 ...]
+    python -m npmp_studio.model.ablation --steps 3000 [--variants base lfpc beta_0.01 ...] [--base-config C.json]
+
+Each variant is one change of the base configuration (the CPU preset, or ``--base-config``: a
+data set made without mirror images needs a base with ``"mirror": false``).
 
 Writes ``<root>/ablation.json`` and ``docs/ablation.svg`` and prints the markdown table.
 """
@@ -90,12 +93,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "datasets")
     parser.add_argument("--root", type=Path, default=DEFAULT_REFERENCES_WORK.parent / "ablation")
     parser.add_argument("--figure", type=Path, default=REPO_ROOT / "docs" / "ablation.svg")
+    parser.add_argument("--base-config", type=Path, default=None,
+                        help="the base configuration the variants change (a TrainConfig JSON, e.g. a run's "
+                             "config.json; default: the CPU preset); its steps are replaced by --steps")
     parser.add_argument("--report-only", action="store_true", help="tabulate the runs already evaluated")
     args = parser.parse_args(argv)
+    try:
+        base = TrainConfig.load(args.base_config) if args.base_config else CPU_PRESET
+    except (OSError, ValueError, TypeError) as error:
+        parser.error(f"--base-config {args.base_config}: {error}")
     torch.set_num_threads(int(os.environ.get("NPMP_THREADS", "2")))
     if not args.report_only:
         for name in args.variants:
-            config = variant_config(name, CPU_PRESET, args.steps)
+            config = variant_config(name, base, args.steps)
             run_dir = args.root / name
             train(config, args.dataset, run_dir, progress=False)
             model, _, meta = load_model(run_dir / "model.pt")
