@@ -92,3 +92,17 @@ def test_the_ablation_varies_the_given_base_and_names_a_bad_base_file(tmp_path, 
     assert exit_info.value.code == 2
     assert f"--base-config {bad}" in capsys.readouterr().err
     assert not (tmp_path / "f.svg").exists()
+
+
+def test_the_ablation_pairs_each_clip_with_the_base():
+    from npmp_studio.model.ablation import paired_with_base
+
+    def records(values):
+        return [{"clip": clip, "relative_return": value} for clip, value in values.items()]
+
+    base = records({"a": 0.5, "b": 0.5, "c": 0.5, "d": None, "e": 0.1})
+    variant = records({"a": 0.7, "b": 0.4, "c": 0.6, "d": 0.9, "e": 0.9})
+    # e was not trained on and d has no expert: only a, b, c pair up.
+    assert paired_with_base(variant, base, ["a", "b", "c", "d"]) == {
+        "clips": 3, "better": 2, "worse": 1, "median_difference": pytest.approx(0.1)}
+    assert paired_with_base(variant, base, [])["median_difference"] is None

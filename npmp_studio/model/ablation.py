@@ -18,6 +18,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from npmp_studio.model.config import CPU_PRESET, TrainConfig
 
 VARIANTS: dict[str, dict] = {
@@ -43,9 +45,23 @@ def variant_config(name: str, base: TrainConfig, steps: int) -> TrainConfig:
 SPLITS = ("trained_on", "held_out")
 
 
+def paired_with_base(records: list[dict], base_records: list[dict], trained_clips: list[str]) -> dict:
+    """Per clip against the base, on the clips both were trained on and that have an expert: how
+    many a variant imitates better / worse (relative return), and the median difference. The
+    medians of two variants can sit within the spread between clips; the pairs say whether one
+    is better on most clips."""
+    base = {r["clip"]: r["relative_return"] for r in base_records if r["relative_return"] is not None}
+    trained = set(trained_clips)
+    differences = [r["relative_return"] - base[r["clip"]] for r in records
+                   if r["clip"] in trained and r["clip"] in base and r["relative_return"] is not None]
+    return {"clips": len(differences), "better": sum(d > 0 for d in differences), "worse": sum(d < 0 for d in differences),
+            "median_difference": float(np.median(differences)) if differences else None}
+
+
 def markdown_table(rows: list[dict]) -> str:
     lines = ["| variant | steps | train s | trained-on clips: norm. length / norm. return / rel. return | "
-             "held out: norm. length / norm. return / rel. return |", "|---|---|---|---|---|"]
+             "held out: norm. length / norm. return / rel. return | against the base, trained-on clips: better / worse "
+             "(median rel. return difference) |", "|---|---|---|---|---|---|"]
     fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     for r in rows:
         cells = []
@@ -53,7 +69,10 @@ def markdown_table(rows: list[dict]) -> str:
             s = r[split]
             cells.append(f"{fmt(s['median_normalized_length'])} / {fmt(s['median_normalized_return'])} / "
                          f"{fmt(s['median_relative_return'])} ({s['clips']} clips, {s['clips_with_expert']} with an expert)")
-        lines.append(f"| {r['variant']} | {r['steps']} | {r['train_time_s']:.0f} | {cells[0]} | {cells[1]} |")
+        pairs = r.get("against_base")
+        paired = "—" if not pairs or pairs["median_difference"] is None else (
+            f"{pairs['better']} / {pairs['worse']} of {pairs['clips']} ({pairs['median_difference']:+.3f})")
+        lines.append(f"| {r['variant']} | {r['steps']} | {r['train_time_s']:.0f} | {cells[0]} | {cells[1]} | {paired} |")
     return "\n".join(lines)
 
 
@@ -63,13 +82,18 @@ def report(root: Path, names: list[str], figure: Path) -> list[dict]:
     from npmp_studio.model.imitation import summarise
     from npmp_studio.model.train import load_model
 
+    base_eval = root / "base" / "eval.json"
+    base_records = json.loads(base_eval.read_text())["clips"] if base_eval.is_file() else None
     rows = []
     for name in names:
         if not (root / name / "eval.json").is_file():
             continue
         _, _, meta = load_model(root / name / "model.pt")
         records = json.loads((root / name / "eval.json").read_text())["clips"]
-        rows.append({"variant": name, "steps": meta["steps"], "train_time_s": meta["train_time_s"], **summarise(records, meta["clips"])})
+        row = {"variant": name, "steps": meta["steps"], "train_time_s": meta["train_time_s"], **summarise(records, meta["clips"])}
+        if base_records is not None and name != "base":
+            row["against_base"] = paired_with_base(records, base_records, meta["clips"])
+        rows.append(row)
     handle, temp = tempfile.mkstemp(dir=root, suffix=".tmp")
     with os.fdopen(handle, "w") as f:
         json.dump(rows, f, indent=1)
