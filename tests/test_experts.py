@@ -276,3 +276,31 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     np.testing.assert_allclose(default.policy.gains, lqr_gains(body, a, b, CANDIDATES["default"]).astype(np.float32), rtol=0, atol=0)
     again, _ = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals)
     np.testing.assert_array_equal(again.policy.gains, expert.policy.gains)
+
+
+def test_risk_sensitive_gains_follow_the_leqg_recursion_and_stiffen_the_law():
+    """``FeedbackConfig.risk``: each step's cost-to-go inflated as ``P (I - s B B^T P)^-1`` with
+    ``s`` the given share of that step's bound, checked against the recursion written out with
+    the plain inverse on random dynamics of the humanoid's size; 0 is plain LQR."""
+    import dataclasses
+
+    from npmp_studio.experts.feedback import FeedbackConfig, lqr_gains
+
+    body = load_humanoid()
+    nx, nu, steps = 2 * body.nv + body.model.na, body.model.nu, 4
+    rng = np.random.default_rng(3)
+    a = np.eye(nx) + 0.05 * rng.standard_normal((steps, nx, nx))
+    b = 0.1 * rng.standard_normal((steps, nx, nu))
+    plain, risky = FeedbackConfig(), dataclasses.replace(FeedbackConfig(), risk=0.8)
+    weights = np.zeros(nx)
+    weights[0:3], weights[3:6], weights[6:body.nv], weights[body.nv:2 * body.nv] = 1.0, 1.0, 0.3, 0.01
+    q, p, expected = np.diag(weights), np.diag(weights), np.zeros((steps, nu, nx))
+    for t in range(steps - 1, -1, -1):
+        scale = 0.8 / np.linalg.eigvalsh(b[t].T @ p @ b[t])[-1]
+        p = p @ np.linalg.inv(np.eye(nx) - scale * b[t] @ b[t].T @ p)
+        expected[t] = np.linalg.solve(np.eye(nu) + b[t].T @ p @ b[t], b[t].T @ p @ a[t])
+        p = q + a[t].T @ p @ (a[t] - b[t] @ expected[t])
+    np.testing.assert_allclose(lqr_gains(body, a, b, risky), expected, rtol=1e-6, atol=1e-9)
+    assert np.linalg.norm(expected[0]) > 1.05 * np.linalg.norm(lqr_gains(body, a, b, plain)[0])
+    with pytest.raises(ValueError, match="risk must be in"):
+        lqr_gains(body, a, b, dataclasses.replace(plain, risk=1.0))

@@ -30,10 +30,18 @@ class FeedbackConfig:
     joints: float = 0.3
     velocity: float = 0.01
     control: float = 1.0
+    risk: float = 0.0
+    """Risk sensitivity of the Riccati recursion to the action noise, in [0, 1): 0 is plain LQR;
+    otherwise each step's cost-to-go is that of the risk-sensitive (LEQG) recursion with the
+    noise covariance ``B B^T`` scaled to ``risk`` times the largest the step admits
+    (:func:`lqr_gains`)."""
 
 
-def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6):
-    """(S, nx, nx) and (S, nx, nu) control-step Jacobians along an executed trajectory."""
+def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6, centered: bool = False):
+    """(S, nx, nx) and (S, nx, nu) control-step Jacobians along an executed trajectory.
+
+    ``eps`` and ``centered`` are ``mjd_transitionFD``'s: a larger centred step averages the
+    dynamics over a neighbourhood of the nominal (a contact about to be made or broken included)."""
     model = copy.deepcopy(body.model)
     data = mujoco.MjData(model)
     nq, nv, na, nu = model.nq, model.nv, model.na, model.nu
@@ -46,7 +54,7 @@ def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: flo
         data.ctrl[:] = control
         a_total, b_total = np.eye(nx), np.zeros((nx, nu))
         for _ in range(substeps):
-            mujoco.mjd_transitionFD(model, data, eps, 0, a_step, b_step, None, None)
+            mujoco.mjd_transitionFD(model, data, eps, int(centered), a_step, b_step, None, None)
             a_total = a_step @ a_total
             b_total = a_step @ b_total + b_step
             mujoco.mj_step(model, data)
@@ -73,7 +81,15 @@ def sanitise_jacobians(a: np.ndarray, b: np.ndarray, factor: float = 5.0) -> tup
 
 
 def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig()) -> np.ndarray:
-    """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion."""
+    """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion.
+
+    With ``config.risk`` > 0 the cost-to-go ``P`` a step hands back is first inflated as the
+    risk-sensitive recursion does for noise ``w ~ N(0, s B B^T)`` entering with the controls:
+    ``P~ = P (I - s B B^T P)^-1`` (Jacobson 1973; by Woodbury ``P + s P B (I - s B^T P B)^-1 B^T
+    P``), defined while ``s lambda_max(B^T P B) < 1``; ``s`` is ``risk`` times that bound, step by
+    step. The gains then stiffen most in the directions the action noise pushes hardest."""
+    if not 0.0 <= config.risk < 1.0:
+        raise ValueError(f"FeedbackConfig.risk must be in [0, 1), got {config.risk}")
     nv = body.nv
     weights = np.zeros(a.shape[1])
     weights[0:3] = config.position
@@ -83,7 +99,13 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
     q, r = np.diag(weights), config.control * np.eye(b.shape[2])
     p = q.copy()
     gains = np.zeros((len(a), b.shape[2], a.shape[1]))
+    identity = np.eye(b.shape[2])
     for t in range(len(a) - 1, -1, -1):
+        if config.risk > 0.0:
+            bpb = b[t].T @ p @ b[t]
+            scale = config.risk / np.linalg.eigvalsh(0.5 * (bpb + bpb.T))[-1]
+            p = p + scale * p @ b[t] @ np.linalg.solve(identity - scale * bpb, b[t].T @ p)
+            p = 0.5 * (p + p.T)
         gains[t] = np.linalg.solve(r + b[t].T @ p @ b[t], b[t].T @ p @ a[t])
         p = q + a[t].T @ p @ (a[t] - b[t] @ gains[t])
         p = 0.5 * (p + p.T)

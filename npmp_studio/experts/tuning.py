@@ -46,13 +46,22 @@ def scaled_states(factor: float) -> FeedbackConfig:
     return FeedbackConfig(d.position * factor, d.orientation * factor, d.joints * factor, d.velocity * factor, d.control)
 
 
-CANDIDATES: dict[str, FeedbackConfig] = {
+WEIGHT_SETS: dict[str, FeedbackConfig] = {
     "default": DEFAULT_WEIGHTS,
     "states_x3": scaled_states(3.0),
     "states_x10": scaled_states(10.0),
     "states_x30": scaled_states(30.0),
     "velocity_x10": dataclasses.replace(DEFAULT_WEIGHTS, velocity=DEFAULT_WEIGHTS.velocity * 10),
 }
+RISK = 0.95
+"""The risk-sensitive recursion's share of each step's bound (``FeedbackConfig.risk``): on the 11
+locomotion experts that fell, 60 rollouts on fresh seeds, it fell less at both noise levels
+(docs/RESULTS.md, "Risk-sensitive gains")."""
+CANDIDATES: dict[str, FeedbackConfig] = {
+    **WEIGHT_SETS,
+    **{f"{name}_risk": dataclasses.replace(weights, risk=RISK) for name, weights in WEIGHT_SETS.items()},
+}
+"""The five weight sets, plain and risk-sensitive; on a tie the earlier (plain, then default) is kept."""
 
 
 @dataclasses.dataclass(frozen=True)
