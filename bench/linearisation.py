@@ -13,6 +13,9 @@ the directions that noise pushes hardest.
     OPENBLAS_NUM_THREADS=1 python bench/linearisation.py OUT.json CLIP [CLIP ...]    # resumable
     ... [--smoothing EPS ...] [--risk FRACTION ...]                                  # other variants
 
+It was run on the plain laws (the assets of commit 6b88e69); the shipped laws now carry
+``FeedbackConfig.risk`` themselves, which the "shipped" column then includes.
+
 docs/RESULTS.md, "Smoothed and noise-aware linearisations".
 """
 
@@ -28,9 +31,9 @@ import numpy as np
 
 from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
-from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
-from npmp_studio.experts.nominal import nominal_weights
-from npmp_studio.experts.stage import SELECTION_SEED
+from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, linearise, lqr_gains, sanitise_jacobians
+from npmp_studio.experts.nominal import load_nominal, nominal_weights
+from npmp_studio.experts.tuning import falls_on_seeds
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 from npmp_studio.humanoid import load_humanoid
 
@@ -77,8 +80,7 @@ def risk_sensitive_gains(body, a: np.ndarray, b: np.ndarray, config: FeedbackCon
 def probe(clip: str, smoothing_steps=SMOOTHING_STEPS, risk_fractions=RISK_FRACTIONS) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
-    with np.load(NOMINAL_DIR / f"{clip}.npz") as nominal:
-        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    states, controls = load_nominal(NOMINAL_DIR, clip)
     weights = nominal_weights(NOMINAL_DIR, clip) or FeedbackConfig()
     body = load_humanoid()
 
@@ -96,10 +98,7 @@ def probe(clip: str, smoothing_steps=SMOOTHING_STEPS, risk_fractions=RISK_FRACTI
         policies[f"risk_{fraction:g}"] = as_policy(risk_sensitive_gains(body, a, b, weights, fraction))
     result = {"clip": clip, "weights": weights.__dict__, "steps": len(controls), "replaced_steps": replaced_by}
     for name, policy in policies.items():
-        result[name] = {"selection_0.1": evaluate(reference, policy, controls, states[0], 0.1, 20, seed=SELECTION_SEED).fall_rate}
-        for noise in (0.05, 0.1):
-            run = evaluate(reference, policy, controls, states[0], noise, 20)
-            result[name][str(noise)] = {"fall_rate": run.fall_rate, "mean_reward": round(run.mean_reward, 4)}
+        result[name] = falls_on_seeds(reference, policy, controls, states[0])
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result
 

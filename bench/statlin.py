@@ -19,9 +19,9 @@ import numpy as np
 
 from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
-from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
-from npmp_studio.experts.nominal import nominal_weights
-from npmp_studio.experts.stage import SELECTION_SEED
+from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, linearise, lqr_gains, sanitise_jacobians
+from npmp_studio.experts.nominal import load_nominal, nominal_weights
+from npmp_studio.experts.tuning import falls_on_seeds
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 from npmp_studio.humanoid import load_humanoid
 from npmp_studio.sim import ReferenceFeatures, TrackingEnv
@@ -55,8 +55,7 @@ def visited_points(reference, policy: FeedbackPolicy, start: np.ndarray) -> list
 def probe(clip: str) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
-    with np.load(NOMINAL_DIR / f"{clip}.npz") as nominal:
-        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    states, controls = load_nominal(NOMINAL_DIR, clip)
     weights = nominal_weights(NOMINAL_DIR, clip) or FeedbackConfig()
     body = load_humanoid()
     a_raw, b_raw = linearise(body, states[:-1], controls)
@@ -76,10 +75,7 @@ def probe(clip: str) -> dict:
     averaged = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a_mean, b_mean, weights).astype(np.float32).astype(float))
     result = {"clip": clip, "weights": weights.__dict__, "samples_per_step_mean": float(np.mean(used))}
     for name, policy in (("nominal_fd", shipped), ("averaged", averaged)):
-        result[name] = {"selection_0.1": evaluate(reference, policy, controls, states[0], 0.1, 20, seed=SELECTION_SEED).fall_rate}
-        for noise in (0.05, 0.1):
-            run = evaluate(reference, policy, controls, states[0], noise, 20)
-            result[name][str(noise)] = {"fall_rate": run.fall_rate, "mean_reward": round(run.mean_reward, 4)}
+        result[name] = falls_on_seeds(reference, policy, controls, states[0])
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import os
-from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -340,21 +339,22 @@ def test_a_clip_without_gains_in_the_work_folder_fits_them_along_the_shipped_nom
     assert has_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)
     assert not has_expert("deepmimic_dance_spin", work_dir=tmp_path, nominal_dir=nominals)
     expert, source = find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)
-    assert source == "fitted along the nominal"
+    assert source.startswith("fitted along the nominal")  # with the nominal's own weights where it carries them
     run = simulate_expert(ClipLibrary(DEFAULT_REFERENCES).load(WALK), expert, gains_source=source)
     assert run.survived_steps == run.total_steps == 37 and float(np.mean(run.rewards)) > 0.6
     # The fit is kept: the second time the gains come from the cache, the same law.
     cached, again = find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)
-    assert again == "fitted along the nominal (cached)"
+    assert again == f"{source} (cached)"
     np.testing.assert_array_equal(cached.policy.gains, expert.policy.gains)
+    fitted = source
     # A cache fitted on another nominal (or broken) is not used: fitted again.
     cache = tmp_path / "fitted_gains" / f"{WALK}.npz"
     np.savez(cache, gains=np.zeros_like(expert.policy.gains, dtype=np.float32), nominal_sha1=np.array("0" * 40))
     refitted, source = find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)
-    assert source == "fitted along the nominal"
+    assert source == fitted
     np.testing.assert_array_equal(refitted.policy.gains, expert.policy.gains)
     cache.write_bytes(b"not an npz")
-    assert find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)[1] == "fitted along the nominal"
+    assert find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)[1] == fitted
     with pytest.raises(FileNotFoundError, match="has no expert"):
         find_expert("deepmimic_dance_spin", work_dir=tmp_path, nominal_dir=nominals)
 

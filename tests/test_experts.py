@@ -224,7 +224,6 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     import dataclasses
     import hashlib
     import json
-    import shutil
 
     from npmp_studio.experts.feedback import linearise, lqr_gains, sanitise_jacobians
     from npmp_studio.experts.nominal import find_expert, nominal_digest, nominal_weights
@@ -235,8 +234,11 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     nominals, summary = tmp_path / "experts", tmp_path / "experts.json"
     nominals.mkdir()
     tuned, untouched = "deepmimic_run", "deepmimic_jog"  # 21 and 22 steps
-    for clip in (tuned, untouched):
-        shutil.copy(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz", nominals / f"{clip}.npz")
+    from npmp_studio.experts.stage import atomic_savez
+
+    for clip in (tuned, untouched):  # the shipped nominals without weights of their own (if tuning gave them some)
+        with np.load(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz") as shipped_nominal:
+            atomic_savez(nominals / f"{clip}.npz", states=shipped_nominal["states"], controls=shipped_nominal["controls"])
     summary.write_text(json.dumps([r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r["clip"] in (tuned, untouched)]))
     before = {clip: (nominals / f"{clip}.npz").read_bytes() for clip in (tuned, untouched)}
     noise = {"0.05": {"fall_rate": 0.0, "mean_reward": 0.7}, "0.1": {"fall_rate": 0.05, "mean_reward": 0.6}}

@@ -42,6 +42,12 @@ def nominal_path(nominal_dir: Path, clip: str) -> Path:
     return Path(nominal_dir) / f"{clip}.npz"
 
 
+def load_nominal(nominal_dir: Path, clip: str) -> tuple[np.ndarray, np.ndarray]:
+    """The clip's shipped nominal as float64: states (S + 1, nx) and controls (S, nu)."""
+    with np.load(nominal_path(nominal_dir, clip)) as nominal:
+        return nominal["states"].astype(float), nominal["controls"].astype(float)
+
+
 def nominal_weights(nominal_dir: Path, clip: str) -> FeedbackConfig | None:
     """The LQR weights the clip's shipped nominal carries (None: none, the default weights; or no nominal)."""
     path = nominal_path(nominal_dir, clip)
@@ -77,8 +83,7 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = T
     path = nominal_path(nominal_dir, clip)
     if not path.is_file():
         raise FileNotFoundError(f"{clip!r} has no expert: no gains under {work_dir} and no nominal {path}")
-    with np.load(path) as nominal:
-        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    states, controls = load_nominal(nominal_dir, clip)
     digest = nominal_digest(nominal_dir, clip)
     if weights is not None:  # the file's hash covers them already; said again so no other law's cache can match
         digest += ":" + json.dumps(dataclasses.asdict(weights), sort_keys=True)

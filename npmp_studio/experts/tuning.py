@@ -33,6 +33,7 @@ import numpy as np
 from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
+from npmp_studio.experts.nominal import load_nominal
 from npmp_studio.experts.stage import NOISE_LEVELS, SELECTION_SEED, atomic_savez
 from npmp_studio.humanoid import load_humanoid
 
@@ -71,13 +72,22 @@ class TuningConfig:
     """Candidates are ranked by falls at this noise (the level at which most experts fall)."""
 
 
+def falls_on_seeds(reference, policy: FeedbackPolicy, controls: np.ndarray, start: np.ndarray, rollouts: int = 20) -> dict:
+    """A law's falls as the probes of the feedback law report them: at noise 0.1 on the selection
+    seeds (``selection_0.1``) and, per noise level, on the reported seeds (fall rate, mean reward)."""
+    result: dict = {"selection_0.1": evaluate(reference, policy, controls, start, 0.1, rollouts, seed=SELECTION_SEED).fall_rate}
+    for noise in NOISE_LEVELS:
+        run = evaluate(reference, policy, controls, start, noise, rollouts)
+        result[str(noise)] = {"fall_rate": run.fall_rate, "mean_reward": round(run.mean_reward, 4)}
+    return result
+
+
 def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningConfig = TuningConfig(),
               candidates: dict[str, FeedbackConfig] = CANDIDATES) -> dict:
     """The kept candidate and the default and kept candidate's fall rates on the reported seeds."""
     started = time.perf_counter()
     reference = ClipLibrary(library_path).load(clip)
-    with np.load(Path(nominal_dir) / f"{clip}.npz") as nominal:
-        states, controls = nominal["states"].astype(float), nominal["controls"].astype(float)
+    states, controls = load_nominal(nominal_dir, clip)
     body = load_humanoid()
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     policies = {name: FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, weights).astype(np.float32).astype(float))
