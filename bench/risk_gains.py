@@ -6,10 +6,10 @@ Per-clip selection on 20 rollouts mostly picks the seeds' noise (docs/RESULTS.md
 gains"), so whether the risk-sensitive recursion is applied is decided once, for all experts, on
 the fresh seeds' mean fall rate.
 
-    OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json [--shard K/N] [--clips A B ...]    # resumable
+    OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json [--shard K/N] [--clips A B ...] [--risk 0.95]    # resumable
 
-It was run on the plain laws (the assets of commit 6b88e69); since the shipped laws carry
-``risk`` themselves, on today's assets both columns are the same law.
+It was run on the plain laws (the assets of commit 6b88e69); the shipped laws now carry
+``risk`` = 0.95 themselves, so on today's assets ``--risk`` compares another share with it.
 """
 
 from __future__ import annotations
@@ -35,15 +35,15 @@ NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 FRESH_SEED, FRESH_ROLLOUTS = 2000, 40
 
 
-def measure(clip: str) -> dict:
+def measure(clip: str, risk: float = RISK) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     states, controls = load_nominal(NOMINAL_DIR, clip)
     weights = nominal_weights(NOMINAL_DIR, clip) or FeedbackConfig()
     body = load_humanoid()
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    result: dict = {"clip": clip, "weights": dataclasses.asdict(weights)}
-    for name, config in (("shipped", weights), ("risk", dataclasses.replace(weights, risk=RISK))):
+    result: dict = {"clip": clip, "weights": dataclasses.asdict(weights), "risk": risk}
+    for name, config in (("shipped", weights), ("risk", dataclasses.replace(weights, risk=risk))):
         policy = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, config).astype(np.float32).astype(float))
         result[name] = {}
         for noise in NOISE_LEVELS:
@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", type=Path)
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
+    parser.add_argument("--risk", type=float, default=RISK, help="the risk-sensitive column's FeedbackConfig.risk")
     args = parser.parse_args(argv)
     records = [r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)]
     clips = args.clips or [r["clip"] for r in records]
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in {d["clip"] for d in done}:
             continue
-        done.append(measure(clip))
+        done.append(measure(clip, args.risk))
         write_json_atomic(args.out, done)
         print(json.dumps(done[-1]), flush=True)
     return 0
