@@ -88,11 +88,11 @@ def probe(clip: str, smoothing_steps=SMOOTHING_STEPS, risk_fractions=RISK_FRACTI
         return FeedbackPolicy(states[:-1], controls, gains.astype(np.float32).astype(float))
 
     a, b, replaced = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    policies = {"shipped": as_policy(lqr_gains(body, a, b, weights))}
+    policies = {"shipped": as_policy(lqr_gains(body, a, b, weights, states))}
     replaced_by = {"shipped": replaced}
     for eps in smoothing_steps:
         a_s, b_s, replaced_s = sanitise_jacobians(*linearise(body, states[:-1], controls, eps=eps, centered=True))
-        policies[f"centred_{eps:g}"] = as_policy(lqr_gains(body, a_s, b_s, weights))
+        policies[f"centred_{eps:g}"] = as_policy(lqr_gains(body, a_s, b_s, weights, states))
         replaced_by[f"centred_{eps:g}"] = replaced_s
     for fraction in risk_fractions:
         policies[f"risk_{fraction:g}"] = as_policy(risk_sensitive_gains(body, a, b, weights, fraction))

@@ -1,15 +1,18 @@
-"""Measurement (issue 3): every working expert's shipped law against the same law made
-risk-sensitive (its kept weights, ``FeedbackConfig.risk`` = 0.95), side by side on the reported
-seeds (0-19, as ``assets/experts.json``) and on fresh seeds (2000-2039), at both noise levels.
+"""Measurement (issue 3): every working expert's shipped law against the same law with some of
+its ``FeedbackConfig`` fields changed (by default made risk-sensitive, ``risk`` = 0.95), side by
+side on the reported seeds (0-19, as ``assets/experts.json``) and on fresh seeds (2000-2039, or
+``--fresh-seed``), at both noise levels.
 
 Per-clip selection on 20 rollouts mostly picks the seeds' noise (docs/RESULTS.md, "Risk-sensitive
-gains"), so whether the risk-sensitive recursion is applied is decided once, for all experts, on
-the fresh seeds' mean fall rate.
+gains"), so whether a change is applied is decided once, for all experts, on the fresh seeds'
+mean fall rate.
 
     OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json [--shard K/N] [--clips A B ...] [--risk 0.95]    # resumable
+    OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json --set clearance=1000 clearance_height=0.08 --fresh-seed 4000
 
-It was run on the plain laws (the assets of commit 6b88e69); the shipped laws now carry
-``risk`` = 0.95 themselves, so on today's assets ``--risk`` compares another share with it.
+It was first run on the plain laws (the assets of commit 6b88e69); the shipped laws now carry
+``risk`` = 0.95 themselves, so on today's assets ``--risk`` compares another share with it. The
+changed law's results are under ``"variant"`` (``"risk"`` in the files of that first run).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from npmp_studio.clips.build import write_json_atomic
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.nominal import load_nominal, nominal_weights
-from npmp_studio.experts.stage import NOISE_LEVELS
+from npmp_studio.experts.stage import NOISE_LEVELS, SELECTION_SEED
 from npmp_studio.experts.tuning import RISK
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 from npmp_studio.humanoid import load_humanoid
@@ -35,20 +38,20 @@ NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 FRESH_SEED, FRESH_ROLLOUTS = 2000, 40
 
 
-def measure(clip: str, risk: float = RISK) -> dict:
+def measure(clip: str, changes: dict[str, float], fresh_seed: int = FRESH_SEED) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     states, controls = load_nominal(NOMINAL_DIR, clip)
     weights = nominal_weights(NOMINAL_DIR, clip) or FeedbackConfig()
     body = load_humanoid()
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    result: dict = {"clip": clip, "weights": dataclasses.asdict(weights), "risk": risk}
-    for name, config in (("shipped", weights), ("risk", dataclasses.replace(weights, risk=risk))):
-        policy = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, config).astype(np.float32).astype(float))
-        result[name] = {}
+    result: dict = {"clip": clip, "weights": dataclasses.asdict(weights), "changes": changes, "fresh_seed": fresh_seed}
+    for name, config in (("shipped", weights), ("variant", dataclasses.replace(weights, **changes))):
+        policy = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, config, states).astype(np.float32).astype(float))
+        result[name] = {"selection_0.1": evaluate(reference, policy, controls, states[0], 0.1, 20, seed=SELECTION_SEED).fall_rate}
         for noise in NOISE_LEVELS:
             reported = evaluate(reference, policy, controls, states[0], noise, 20)
-            fresh = evaluate(reference, policy, controls, states[0], noise, FRESH_ROLLOUTS, seed=FRESH_SEED)
+            fresh = evaluate(reference, policy, controls, states[0], noise, FRESH_ROLLOUTS, seed=fresh_seed)
             result[name][str(noise)] = {"fall_rate": reported.fall_rate, "mean_reward": round(reported.mean_reward, 4),
                                         "fresh_fall_rate": fresh.fall_rate}
     result["seconds"] = round(time.perf_counter() - started, 1)
@@ -60,8 +63,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", type=Path)
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
-    parser.add_argument("--risk", type=float, default=RISK, help="the risk-sensitive column's FeedbackConfig.risk")
+    parser.add_argument("--risk", type=float, default=None, help=f"shorthand for --set risk=R (the default: risk={RISK})")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="FeedbackConfig fields the variant changes")
+    parser.add_argument("--fresh-seed", type=int, default=FRESH_SEED)
     args = parser.parse_args(argv)
+    fields = {field.name for field in dataclasses.fields(FeedbackConfig)}
+    changes: dict[str, float] = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            parser.error(f"--set {item}: FeedbackConfig has no field {name!r} (fields: {', '.join(sorted(fields))})")
+        try:
+            changes[name] = float(value)
+        except ValueError:
+            parser.error(f"--set {item}: {value!r} is not a number")
+    if args.risk is not None or not changes:
+        changes["risk"] = RISK if args.risk is None else args.risk
     records = [r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)]
     clips = args.clips or [r["clip"] for r in records]
     shard, shards = (int(part) for part in args.shard.split("/"))
@@ -69,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in {d["clip"] for d in done}:
             continue
-        done.append(measure(clip, args.risk))
+        done.append(measure(clip, changes, args.fresh_seed))
         write_json_atomic(args.out, done)
         print(json.dumps(done[-1]), flush=True)
     return 0

@@ -60,7 +60,7 @@ def probe(clip: str) -> dict:
     body = load_humanoid()
     a_raw, b_raw = linearise(body, states[:-1], controls)
     a_nominal, b_nominal, _ = sanitise_jacobians(a_raw, b_raw)
-    shipped = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a_nominal, b_nominal, weights).astype(np.float32).astype(float))
+    shipped = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a_nominal, b_nominal, weights, states).astype(np.float32).astype(float))
     limit = 5.0 * np.median(np.abs(a_raw).max(axis=(1, 2)))  # sanitise_jacobians' threshold
     a_mean, b_mean, used = a_nominal.copy(), b_nominal.copy(), []
     for t, points in enumerate(visited_points(reference, shipped, states[0])):
@@ -72,7 +72,7 @@ def probe(clip: str) -> dict:
         a_mean[t] = np.concatenate([a_nominal[t:t + 1], a_s[regular]]).mean(axis=0)
         b_mean[t] = np.concatenate([b_nominal[t:t + 1], b_s[regular]]).mean(axis=0)
         used.append(1 + int(regular.sum()))
-    averaged = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a_mean, b_mean, weights).astype(np.float32).astype(float))
+    averaged = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a_mean, b_mean, weights, states).astype(np.float32).astype(float))
     result = {"clip": clip, "weights": weights.__dict__, "samples_per_step_mean": float(np.mean(used))}
     for name, policy in (("nominal_fd", shipped), ("averaged", averaged)):
         result[name] = falls_on_seeds(reference, policy, controls, states[0])

@@ -306,3 +306,67 @@ def test_risk_sensitive_gains_follow_the_leqg_recursion_and_stiffen_the_law():
     assert np.linalg.norm(expected[0]) > 1.05 * np.linalg.norm(lqr_gains(body, a, b, plain)[0])
     with pytest.raises(ValueError, match="risk must be in"):
         lqr_gains(body, a, b, dataclasses.replace(plain, risk=1.0))
+
+
+def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_scuffing_walk_up():
+    """``FeedbackConfig.clearance``: per nominal state, the quadratic form of the cost on a small
+    joint-space step is the weighted sum of the squared height changes (finite differences) of the
+    sole points that are off the floor and below the clearance height; stance soles and high soles
+    (a foot's heel and toes each count as touching or not) cost nothing. On the zombie walk, whose expert fell when a swing toe scuffed the floor, the law
+    with the cost falls less under noise 0.1 than the same law without it."""
+    import copy
+    import dataclasses
+
+    import mujoco
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.feedback import (SOLE_RADIUS_M, FeedbackConfig, FeedbackPolicy, evaluate, linearise,
+                                              lqr_gains, sanitise_jacobians, sole_points, swing_clearance_costs)
+    from npmp_studio.experts.nominal import load_nominal, nominal_weights
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
+
+    nominal_dir = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+    states, controls = load_nominal(nominal_dir, "deepmimic_zombie_walk")
+    body = load_humanoid()
+    model = copy.deepcopy(body.model)
+    data = mujoco.MjData(model)
+    nq, nv = model.nq, model.nv
+    config = FeedbackConfig(clearance=1000.0)
+    costs = swing_clearance_costs(body, states[:-1], config)
+    floor = int(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)[0])
+    rng = np.random.default_rng(0)
+
+    def sole_heights(qpos):
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+        return np.array([point[2] - SOLE_RADIUS_M for _, point in sole_points(model, data)])
+
+    swinging = standing = 0
+    for t in range(0, len(controls), 5):
+        heights = sole_heights(states[t, :nq])
+        touching = {int(model.geom_bodyid[c.geom2 if c.geom1 == floor else c.geom1])
+                    for c in data.contact[: data.ncon] if floor in (c.geom1, c.geom2)}
+        parts = [part for part, _ in sole_points(model, data)]
+        weights = np.array([0.0 if part in touching or h > 0.05 else 1000.0 * (1 - max(h, 0.0) / 0.05)
+                            for part, h in zip(parts, heights)])
+        step = 1e-5 * rng.standard_normal(nv)
+        moved = states[t, :nq].copy()
+        mujoco.mj_integratePos(model, moved, step, 1.0)
+        expected = float(weights @ (sole_heights(moved) - heights) ** 2)
+        np.testing.assert_allclose(step @ costs[t, :nv, :nv] @ step, expected, rtol=1e-3, atol=1e-14)
+        np.testing.assert_allclose(costs[t, nv:2 * nv, nv:2 * nv], 0.01 * costs[t, :nv, :nv], atol=1e-12)
+        swinging += bool(weights.any())
+        standing += any(part in touching and h <= 0.05 for part, h in zip(parts, heights))
+    assert swinging >= 2 and standing >= 2  # the check covered soles weighted and soles left out
+
+    with pytest.raises(ValueError, match="needs the nominal states"):
+        lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), config)
+    reference = ClipLibrary(DEFAULT_REFERENCES).load("deepmimic_zombie_walk")
+    a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
+    shipped = nominal_weights(nominal_dir, "deepmimic_zombie_walk") or FeedbackConfig()
+    falls = {}
+    for clearance in (0.0, 1000.0):
+        gains = lqr_gains(body, a, b, dataclasses.replace(shipped, clearance=clearance), states)
+        falls[clearance] = evaluate(reference, FeedbackPolicy(states[:-1], controls, gains), controls, states[0], 0.1, 20,
+                                    seed=2000).fall_rate
+    assert falls[1000.0] < falls[0.0], falls

@@ -35,6 +35,14 @@ class FeedbackConfig:
     otherwise each step's cost-to-go is that of the risk-sensitive (LEQG) recursion with the
     noise covariance ``B B^T`` scaled to ``risk`` times the largest the step admits
     (:func:`lqr_gains`)."""
+    clearance: float = 0.0
+    """Weight on the height of each sole point (toe spheres, heel capsules' ends) that is off the
+    floor in the nominal but within ``clearance_height`` of it, per m^2, tapering to 0 at that
+    height (:func:`swing_clearance_costs`): noisy rollouts fell when a swing toe scuffed the
+    floor, which the joint-space weights do not single out. 0: off (the gains need no states)."""
+    clearance_height: float = 0.05
+    clearance_velocity: float = 0.01
+    """The same points' vertical velocity, weighted this share of ``clearance``."""
 
 
 def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6, centered: bool = False):
@@ -80,8 +88,69 @@ def sanitise_jacobians(a: np.ndarray, b: np.ndarray, factor: float = 5.0) -> tup
     return a, b, int((~regular).sum())
 
 
-def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig()) -> np.ndarray:
+SOLE_BODIES = ("walker/lfoot", "walker/ltoes", "walker/rfoot", "walker/rtoes")
+SOLE_RADIUS_M = 0.03
+"""The toe spheres' and foot capsules' radius in the 2020 CMU humanoid."""
+
+
+def sole_points(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[int, np.ndarray]]:
+    """(body id, world centre) of each sole sphere: the toes' spheres and both ends of each foot
+    capsule (the duplicate ``*_ch`` capsules skipped); a point's lowest height is its centre's z
+    less :data:`SOLE_RADIUS_M`."""
+    bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in SOLE_BODIES}
+    points = []
+    for geom in range(model.ngeom):
+        body = int(model.geom_bodyid[geom])
+        if body not in bodies or model.geom(geom).name.endswith("_ch"):
+            continue
+        centre = data.geom_xpos[geom].copy()
+        if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            half_axis = data.geom_xmat[geom].reshape(3, 3)[:, 2] * model.geom_size[geom, 1]
+            points.extend([(body, centre + half_axis), (body, centre - half_axis)])
+        else:
+            points.append((body, centre))
+    return points
+
+
+def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackConfig) -> np.ndarray:
+    """(S, nx, nx) state costs that keep swing feet off the floor, one per nominal state.
+
+    For each sole point whose body (a foot's heel or its toes: each counts alone, so the toes of a
+    foot on its heel are held up too) is not touching the floor in the nominal state and whose lowest
+    height ``h`` is below ``clearance_height``: ``w J_z^T J_z`` on the positions and
+    ``clearance_velocity w J_z^T J_z`` on the velocities, ``J_z`` the point's vertical Jacobian
+    and ``w = clearance (1 - h / clearance_height)``: with the default root weight (1 per m^2) a
+    centimetre of a low swing foot's height costs what ``sqrt(w)`` centimetres of the root's
+    displacement do."""
+    model = copy.deepcopy(body.model)
+    data = mujoco.MjData(model)
+    nq, nv, na = model.nq, model.nv, model.na
+    floor = int(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)[0])
+    costs = np.zeros((len(states), 2 * nv + na, 2 * nv + na))
+    jacobian = np.zeros((3, nv))
+    for t, state in enumerate(states):
+        data.qpos[:], data.qvel[:], data.act[:] = state[:nq], state[nq : nq + nv], state[nq + nv :]
+        mujoco.mj_forward(model, data)
+        touching = {int(model.geom_bodyid[c.geom2 if c.geom1 == floor else c.geom1])
+                    for c in data.contact[: data.ncon] if floor in (c.geom1, c.geom2)}
+        for part, point in sole_points(model, data):
+            height = point[2] - SOLE_RADIUS_M
+            if part in touching or height > config.clearance_height:
+                continue
+            mujoco.mj_jac(model, data, jacobian, None, point, part)
+            weight = config.clearance * (1.0 - max(height, 0.0) / config.clearance_height)
+            outer = np.outer(jacobian[2], jacobian[2])
+            costs[t, :nv, :nv] += weight * outer
+            costs[t, nv : 2 * nv, nv : 2 * nv] += config.clearance_velocity * weight * outer
+    return costs
+
+
+def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig(),
+              states: np.ndarray | None = None) -> np.ndarray:
     """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion.
+
+    ``states``: the nominal states the steps start from (S or S + 1 of them), needed when
+    ``config.clearance`` > 0 (:func:`swing_clearance_costs` adds to each step's state cost).
 
     With ``config.risk`` > 0 the cost-to-go ``P`` a step hands back is first inflated as the
     risk-sensitive recursion does for noise ``w ~ N(0, s B B^T)`` entering with the controls:
@@ -90,6 +159,13 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
     step. The gains then stiffen most in the directions the action noise pushes hardest."""
     if not 0.0 <= config.risk < 1.0:
         raise ValueError(f"FeedbackConfig.risk must be in [0, 1), got {config.risk}")
+    if config.clearance < 0.0 or config.clearance_height <= 0.0 or config.clearance_velocity < 0.0:
+        raise ValueError(f"FeedbackConfig clearance weights must be >= 0 and its height > 0, got {config}")
+    extra = None
+    if config.clearance > 0.0:
+        if states is None or len(states) < len(a):
+            raise ValueError("FeedbackConfig.clearance > 0 needs the nominal states the steps start from")
+        extra = swing_clearance_costs(body, states[: len(a)], config)
     nv = body.nv
     weights = np.zeros(a.shape[1])
     weights[0:3] = config.position
@@ -97,7 +173,8 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
     weights[6:nv] = config.joints
     weights[nv : 2 * nv] = config.velocity
     q, r = np.diag(weights), config.control * np.eye(b.shape[2])
-    p = q.copy()
+    step_cost = (lambda t: q) if extra is None else (lambda t: q + extra[t])
+    p = step_cost(len(a) - 1)
     gains = np.zeros((len(a), b.shape[2], a.shape[1]))
     identity = np.eye(b.shape[2])
     for t in range(len(a) - 1, -1, -1):
@@ -107,7 +184,7 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
             p = p + scale * p @ b[t] @ np.linalg.solve(identity - scale * bpb, b[t].T @ p)
             p = 0.5 * (p + p.T)
         gains[t] = np.linalg.solve(r + b[t].T @ p @ b[t], b[t].T @ p @ a[t])
-        p = q + a[t].T @ p @ (a[t] - b[t] @ gains[t])
+        p = step_cost(t) + a[t].T @ p @ (a[t] - b[t] @ gains[t])
         p = 0.5 * (p + p.T)
     return gains
 

@@ -94,7 +94,7 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = T
         body = load_humanoid()
         a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
         # float32 as stored, so a fresh fit and a cached one give the same law
-        gains = lqr_gains(body, a, b, weights or FeedbackConfig()).astype(np.float32)
+        gains = lqr_gains(body, a, b, weights or FeedbackConfig(), states).astype(np.float32)
         _store_gains(cache, digest, gains)
         source = "fitted along the nominal" if weights is None else "fitted along the nominal with its own weights"
     policy = FeedbackPolicy(states[:-1], controls, gains.astype(float))

@@ -83,7 +83,11 @@ class ExpertConfig:
         return hashlib.sha1(text.encode()).hexdigest()[:12]
 
     def feedback_key(self) -> str:
-        text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": asdict(self.feedback),
+        feedback = asdict(self.feedback)
+        if not self.feedback.clearance:  # the clearance cost off: the key the caches fitted before it have
+            for name in ("clearance", "clearance_height", "clearance_velocity"):
+                del feedback[name]
+        text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": feedback,
                            "rollouts": self.rollouts}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:12]
 
@@ -120,7 +124,7 @@ def feedback_for_clip(library_path: str | Path, name: str, mpc_record: dict, sta
     reference = ClipLibrary(library_path).load(name)
     body = load_humanoid()
     a, b, replaced = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    gains = lqr_gains(body, a, b, config.feedback)
+    gains = lqr_gains(body, a, b, config.feedback, states)
     policy = FeedbackPolicy(states[:-1], controls, gains)
     record = {key: mpc_record[key] for key in ("clip", "category", "normalized_length", "mean_reward", "mpc_wall_s")}
     record["noise"], record["open_loop"] = {}, {}

@@ -58,11 +58,17 @@ RISK = 0.95
 """The risk-sensitive recursion's share of each step's bound (``FeedbackConfig.risk``): on the 11
 locomotion experts that fell, 60 rollouts on fresh seeds, it fell less at both noise levels
 (docs/RESULTS.md, "Risk-sensitive gains")."""
+CLEARANCE = {"clearance": 1000.0, "clearance_height": 0.08}
+"""The swing-foot clearance cost (``FeedbackConfig.clearance``): noisy rollouts of the walks fell
+when a swing toe scuffed the floor; with it the locomotion experts fell far less, some jumps and
+get-ups more, so each clip chooses (docs/RESULTS.md, "Swing-foot clearance")."""
 CANDIDATES: dict[str, FeedbackConfig] = {
     **WEIGHT_SETS,
     **{f"{name}_risk": dataclasses.replace(weights, risk=RISK) for name, weights in WEIGHT_SETS.items()},
+    **{f"{name}_risk_clear": dataclasses.replace(weights, risk=RISK, **CLEARANCE) for name, weights in WEIGHT_SETS.items()},
 }
-"""The five weight sets, plain and risk-sensitive; on a tie the earlier (plain, then default) is kept."""
+"""The five weight sets, plain, risk-sensitive, and risk-sensitive with the clearance cost; on a
+tie the earlier (plain, then default) is kept."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +96,7 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     states, controls = load_nominal(nominal_dir, clip)
     body = load_humanoid()
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
-    policies = {name: FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, weights).astype(np.float32).astype(float))
+    policies = {name: FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, weights, states).astype(np.float32).astype(float))
                 for name, weights in candidates.items()}
     selection = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts,
                                 seed=SELECTION_SEED).fall_rate for name, policy in policies.items()}
