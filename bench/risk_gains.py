@@ -38,7 +38,7 @@ NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 FRESH_SEED, FRESH_ROLLOUTS = 2000, 40
 
 
-def measure(clip: str, changes: dict[str, float], fresh_seed: int = FRESH_SEED) -> dict:
+def measure(clip: str, changes: dict[str, float | bool], fresh_seed: int = FRESH_SEED) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     states, controls = load_nominal(NOMINAL_DIR, clip)
@@ -68,15 +68,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh-seed", type=int, default=FRESH_SEED)
     args = parser.parse_args(argv)
     fields = {field.name for field in dataclasses.fields(FeedbackConfig)}
-    changes: dict[str, float] = {}
+    changes: dict[str, float | bool] = {}
     for item in args.set:
         name, _, value = item.partition("=")
         if name not in fields:
             parser.error(f"--set {item}: FeedbackConfig has no field {name!r} (fields: {', '.join(sorted(fields))})")
         try:
-            changes[name] = float(value)
+            changes[name] = json.loads(value)  # a number, or true / false
         except ValueError:
-            parser.error(f"--set {item}: {value!r} is not a number")
+            parser.error(f"--set {item}: {value!r} is not a number or true / false")
+        if not isinstance(changes[name], (int, float)):
+            parser.error(f"--set {item}: {value!r} is not a number or true / false")
     if args.risk is not None or not changes:
         changes["risk"] = RISK if args.risk is None else args.risk
     records = [r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)]

@@ -312,7 +312,8 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
     """``FeedbackConfig.clearance``: per nominal state, the quadratic form of the cost on a small
     joint-space step is the weighted sum of the squared height changes (finite differences) of the
     sole points that are off the floor and below the clearance height; stance soles and high soles
-    (a foot's heel and toes each count as touching or not) cost nothing. On the zombie walk, whose expert fell when a swing toe scuffed the floor, the law
+    (a foot's heel and toes each count as touching or not) cost nothing, and with
+    ``clearance_single_support`` only a foot whose other foot touches the floor. On the zombie walk, whose expert fell when a swing toe scuffed the floor, the law
     with the cost falls less under noise 0.1 than the same law without it."""
     import copy
     import dataclasses
@@ -333,6 +334,9 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
     nq, nv = model.nq, model.nv
     config = FeedbackConfig(clearance=1000.0)
     costs = swing_clearance_costs(body, states[:-1], config)
+    swing_only = swing_clearance_costs(body, states[:-1], dataclasses.replace(config, clearance_single_support=True))
+    left, right = ({mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"walker/{side}{name}") for name in ("foot", "toes")}
+                   for side in "lr")
     floor = int(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)[0])
     rng = np.random.default_rng(0)
 
@@ -341,7 +345,7 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
         mujoco.mj_forward(model, data)
         return np.array([point[2] - SOLE_RADIUS_M for _, point in sole_points(model, data)])
 
-    swinging = standing = 0
+    swinging = standing = left_out = 0
     for t in range(0, len(controls), 5):
         heights = sole_heights(states[t, :nq])
         touching = {int(model.geom_bodyid[c.geom2 if c.geom1 == floor else c.geom1])
@@ -354,10 +358,15 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
         mujoco.mj_integratePos(model, moved, step, 1.0)
         expected = float(weights @ (sole_heights(moved) - heights) ** 2)
         np.testing.assert_allclose(step @ costs[t, :nv, :nv] @ step, expected, rtol=1e-3, atol=1e-14)
+        # single support: only the soles of a foot whose other foot touches the floor
+        other_down = np.array([bool(touching & (right if part in left else left)) for part in parts])
+        expected_swing = float((weights * other_down) @ (sole_heights(moved) - heights) ** 2)
+        np.testing.assert_allclose(step @ swing_only[t, :nv, :nv] @ step, expected_swing, rtol=1e-3, atol=1e-14)
+        left_out += bool((weights * ~other_down).any())
         np.testing.assert_allclose(costs[t, nv:2 * nv, nv:2 * nv], 0.01 * costs[t, :nv, :nv], atol=1e-12)
         swinging += bool(weights.any())
         standing += any(part in touching and h <= 0.05 for part, h in zip(parts, heights))
-    assert swinging >= 2 and standing >= 2  # the check covered soles weighted and soles left out
+    assert swinging >= 2 and standing >= 2 and left_out >= 1  # the check covered soles weighted and soles left out
 
     with pytest.raises(ValueError, match="needs the nominal states"):
         lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), config)

@@ -43,6 +43,9 @@ class FeedbackConfig:
     clearance_height: float = 0.05
     clearance_velocity: float = 0.01
     """The same points' vertical velocity, weighted this share of ``clearance``."""
+    clearance_single_support: bool = False
+    """Weight a foot's soles only while the other foot touches the floor (a swing), not in
+    flights, take-offs and landings, where holding both feet's heights fights the impact."""
 
 
 def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6, centered: bool = False):
@@ -128,6 +131,9 @@ def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackCo
     floor = int(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)[0])
     costs = np.zeros((len(states), 2 * nv + na, 2 * nv + na))
     jacobian = np.zeros((3, nv))
+    left, right = ({mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in names}
+                   for names in (SOLE_BODIES[:2], SOLE_BODIES[2:]))
+    other_foot = {**{body: right for body in left}, **{body: left for body in right}}
     for t, state in enumerate(states):
         data.qpos[:], data.qvel[:], data.act[:] = state[:nq], state[nq : nq + nv], state[nq + nv :]
         mujoco.mj_forward(model, data)
@@ -136,6 +142,8 @@ def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackCo
         for part, point in sole_points(model, data):
             height = point[2] - SOLE_RADIUS_M
             if part in touching or height > config.clearance_height:
+                continue
+            if config.clearance_single_support and not touching & other_foot[part]:
                 continue
             mujoco.mj_jac(model, data, jacobian, None, point, part)
             weight = config.clearance * (1.0 - max(height, 0.0) / config.clearance_height)

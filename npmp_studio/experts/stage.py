@@ -85,7 +85,7 @@ class ExpertConfig:
     def feedback_key(self) -> str:
         feedback = asdict(self.feedback)
         if not self.feedback.clearance:  # the clearance cost off: the key the caches fitted before it have
-            for name in ("clearance", "clearance_height", "clearance_velocity"):
+            for name in ("clearance", "clearance_height", "clearance_velocity", "clearance_single_support"):
                 del feedback[name]
         text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": feedback,
                            "rollouts": self.rollouts}, sort_keys=True)
