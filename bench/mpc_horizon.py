@@ -1,13 +1,28 @@
-"""Probe (issue 3): a clip's expert rebuilt from an MPC run with another horizon, against the
-shipped expert, the same feedback-weight selection (``experts.tuning``) on the same seeds.
+"""Probe (issue 3): a clip's expert rebuilt from an MPC run with another horizon (or other
+``ILQRConfig`` settings), against the shipped expert, the same feedback-weight selection
+(``experts.tuning``) on the same seeds.
 
-    OPENBLAS_NUM_THREADS=1 python bench/mpc_horizon.py OUT.json HORIZON CLIP [CLIP ...]    # resumable
+    OPENBLAS_NUM_THREADS=1 python bench/mpc_horizon.py OUT.json HORIZON CLIP [CLIP ...] [--set FIELD=VALUE ...]   # resumable
 
-The nominal goes to ``runs/mpc_horizon/<horizon>/<clip>.npz`` (not the shipped folder).
+The nominal goes to ``runs/mpc_horizon/<horizon>[_FIELD=VALUE...]/<clip>.npz`` (not the shipped
+folder), e.g. ``--set swing_clearance=1000 swing_clearance_margin=0.03``. ``--fresh-seed S``
+also runs the shipped expert and the new one (its kept law) on 40 fresh seeds from S at both
+noise levels (added to results that lack it). ``--tie-break N``: the tuning breaks ties on N
+more selection seeds (``TuningConfig.tie_break_rollouts``).
+
+    python bench/mpc_horizon.py --apply OUT.json [OUT.json ...]
+
+writes each new nominal that passes the rule into the shipped experts: its kept law fell less
+than the shipped law on the selection seeds, and no more on the fresh seeds at either noise
+level. Its record then has the new run's tracking numbers, the kept law's falls on the reported
+seeds, its open loop measured again, ``feedback`` as the tuning writes it and ``nominal`` (the
+MPC settings the run used).
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -16,42 +31,155 @@ from pathlib import Path
 import numpy as np
 
 from npmp_studio.clips.build import write_json_atomic
+from npmp_studio.clips.library import ClipLibrary
+from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.ilqr import ILQRConfig
-from npmp_studio.experts.stage import ExpertConfig, atomic_savez, mpc_for_clip
-from npmp_studio.experts.tuning import tune_clip
+from npmp_studio.experts.nominal import load_nominal, nominal_weights
+from npmp_studio.experts.stage import NOISE_LEVELS, ExpertConfig, atomic_savez, mpc_for_clip
+from npmp_studio.experts.tuning import TuningConfig, tune_clip
+from npmp_studio.humanoid import load_humanoid
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES, REPO_ROOT
 
 
-def probe(clip: str, horizon: int) -> dict:
+def probe(clip: str, horizon: int, settings: dict, tuning: TuningConfig = TuningConfig()) -> dict:
     started = time.perf_counter()
-    run = mpc_for_clip(DEFAULT_REFERENCES, clip, ExpertConfig(mpc=ILQRConfig(horizon=horizon), candidates=()))
-    nominal_dir = REPO_ROOT / "runs" / "mpc_horizon" / str(horizon)
+    run = mpc_for_clip(DEFAULT_REFERENCES, clip, ExpertConfig(mpc=ILQRConfig(horizon=horizon, **settings), candidates=()))
+    nominal_dir = REPO_ROOT / "runs" / "mpc_horizon" / _tag(horizon, settings)
     atomic_savez(nominal_dir / f"{clip}.npz", states=run["states"].astype(np.float32), controls=run["controls"].astype(np.float16))
     mpc_seconds = time.perf_counter() - started
     shipped = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}[clip]
-    result = {"clip": clip, "horizon": horizon, "mpc": run["record"], "mpc_seconds": round(mpc_seconds, 1),
+    result = {"clip": clip, "horizon": horizon, "settings": settings, "nominal": str(nominal_dir / f"{clip}.npz"), "mpc": run["record"], "mpc_seconds": round(mpc_seconds, 1),
               "shipped": {"normalized_length": shipped["normalized_length"], "mean_reward": shipped["mean_reward"],
-                          "noise": shipped["noise"], "kept": shipped.get("feedback", {}).get("kept", "default")}}
+                          "noise": shipped["noise"], "kept": shipped.get("feedback", {}).get("kept", "default"),
+                          "selection_fall_rates": shipped.get("feedback", {}).get("selection_fall_rates")}}
     if run["record"]["normalized_length"] >= 1.0:  # a run that falls is no nominal for the whole clip
-        result["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir)
+        result["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, tuning)
+        result["tuning"]["tie_break_rollouts"] = tuning.tie_break_rollouts
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result
 
 
-def main(argv: list[str]) -> int:
-    if len(argv) < 3:
-        print(__doc__, file=sys.stderr)
-        return 2
-    out, horizon = Path(argv[0]), int(argv[1])
-    for clip in argv[2:]:
-        done = json.loads(out.read_text()) if out.is_file() else []
-        if any(d["clip"] == clip and d["horizon"] == horizon for d in done):
-            continue
-        done.append(probe(clip, horizon))
-        write_json_atomic(out, done)
-        print(json.dumps(done[-1]), flush=True)
+SHIPPED_NOMINALS = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+FRESH_ROLLOUTS = 40
+
+
+def _law(nominal_dir: Path, clip: str, weights: FeedbackConfig):
+    states, controls = load_nominal(nominal_dir, clip)
+    body = load_humanoid()
+    a, b, replaced = sanitise_jacobians(*linearise(body, states[:-1], controls))
+    gains = lqr_gains(body, a, b, weights, states).astype(np.float32).astype(float)  # as the shipped expert stores them
+    return FeedbackPolicy(states[:-1], controls, gains), states, controls, replaced
+
+
+def fresh_comparison(result: dict, seed: int) -> dict:
+    """The shipped expert and the new nominal's kept law on the same fresh seeds, both noise levels."""
+    clip = result["clip"]
+    reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
+    laws = {"shipped": (SHIPPED_NOMINALS, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig()),
+            "new": (Path(result["nominal"]).parent, FeedbackConfig(**result["tuning"]["weights"]))}
+    out: dict = {"seed": seed, "rollouts": FRESH_ROLLOUTS}
+    for name, (nominal_dir, weights) in laws.items():
+        policy, states, controls, _ = _law(nominal_dir, clip, weights)
+        out[name] = {str(noise): evaluate(reference, policy, controls, states[0], noise, FRESH_ROLLOUTS, seed=seed).fall_rate
+                     for noise in NOISE_LEVELS}
+    return out
+
+
+def passes(result: dict) -> bool:
+    """The rule (fixed before the runs): the new nominal's kept law falls less than the shipped law
+    on the selection seeds and no more on the fresh seeds at either noise level."""
+    tuning, fresh = result.get("tuning"), result.get("fresh")
+    if not tuning or not fresh or not result["shipped"].get("selection_fall_rates"):
+        return False
+    shipped_selection = result["shipped"]["selection_fall_rates"][result["shipped"]["kept"]]
+    return (tuning["selection"][tuning["kept"]] < shipped_selection
+            and all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"]))
+
+
+def apply_nominal(result: dict) -> None:
+    """The new nominal (with its kept weights) and its record into the shipped experts."""
+    clip, tuning = result["clip"], result["tuning"]
+    new_dir = Path(result["nominal"]).parent
+    weights = FeedbackConfig(**tuning["weights"])
+    policy, states, controls, replaced = _law(new_dir, clip, weights)
+    reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
+    open_loop = {}
+    for noise in NOISE_LEVELS:
+        run = evaluate(reference, policy, controls, states[0], noise, 20, feedback=False)
+        open_loop[str(noise)] = {"fall_rate": run.fall_rate, "mean_reward": round(run.mean_reward, 4)}
+    with np.load(new_dir / f"{clip}.npz") as nominal:
+        arrays = {name: nominal[name] for name in nominal.files}
+    if tuning["kept"] != "default":
+        arrays["feedback_weights"] = np.array(json.dumps(tuning["weights"], sort_keys=True))
+    records = json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())
+    record = next(r for r in records if r["clip"] == clip)
+    record.update({key: result["mpc"][key] for key in ("normalized_length", "mean_reward", "mpc_wall_s")})
+    record["noise"] = tuning["reported"][tuning["kept"]]
+    record["open_loop"] = open_loop
+    record["jacobian_steps_replaced"] = replaced
+    record["feedback"] = {"kept": tuning["kept"], "weights": tuning["weights"], "selection_fall_rates": tuning["selection"],
+                          "selection_seed": tuning["selection_seed"], "selection_noise": tuning["selection_noise"],
+                          "default_noise": tuning["reported"]["default"]}
+    # the experts stage's MPC runs (and their selection) are what the replaced nominal came from
+    record["nominal"] = {"source": "bench/mpc_horizon.py", "mpc": {"horizon": result["horizon"], **result["settings"]},
+                         "replaced": {**result["shipped"], "mpc_settings": record.get("mpc_settings"),
+                                      "stage_selection": record.pop("selection", None)},
+                         "fresh": result["fresh"]}
+    record["mpc_settings"] = dataclasses.asdict(ILQRConfig(horizon=result["horizon"], **result["settings"]))
+    atomic_savez(SHIPPED_NOMINALS / f"{clip}.npz", **arrays)
+    write_json_atomic(DEFAULT_EXPERTS_SUMMARY, records)
+
+
+def _tag(horizon: int, settings: dict) -> str:
+    return "_".join([str(horizon)] + [f"{key}={value}" for key, value in sorted(settings.items())])
+
+
+def _setting(text: str) -> tuple[str, float]:
+    key, _, value = text.partition("=")
+    fields = {field.name for field in dataclasses.fields(ILQRConfig)}
+    if key not in fields or not value:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+    return key, float(value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--apply"]:
+        for path in argv[1:]:
+            for result in json.loads(Path(path).read_text()):
+                if passes(result):
+                    apply_nominal(result)
+                    print(f"{result['clip']}: new nominal applied ({result['nominal']})", flush=True)
+                else:
+                    print(f"{result['clip']}: kept the shipped nominal", flush=True)
+        return 0
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("horizon", type=int)
+    parser.add_argument("clips", nargs="+")
+    parser.add_argument("--set", dest="settings", type=_setting, nargs="*", default=[], help="ILQRConfig FIELD=VALUE")
+    parser.add_argument("--fresh-seed", type=int, default=None, help="also compare with the shipped expert on 40 fresh seeds from this one")
+    parser.add_argument("--tie-break", type=int, default=0,
+                        help="TuningConfig.tie_break_rollouts (a stored tuning made with another is redone, its fresh comparison dropped)")
+    args = parser.parse_args(argv)
+    settings = dict(args.settings)
+    for clip in args.clips:
+        done = json.loads(args.out.read_text()) if args.out.is_file() else []
+        matching = [d for d in done if d["clip"] == clip and d["horizon"] == args.horizon and d.get("settings", {}) == settings]
+        tuning = TuningConfig(tie_break_rollouts=args.tie_break)
+        if not matching:
+            matching = [probe(clip, args.horizon, settings, tuning)]
+            done.append(matching[0])
+        elif matching[0].get("tuning") and matching[0]["tuning"].get("tie_break_rollouts", 0) != args.tie_break:
+            matching[0]["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, Path(matching[0]["nominal"]).parent, tuning)
+            matching[0]["tuning"]["tie_break_rollouts"] = args.tie_break
+            matching[0].pop("fresh", None)
+        if args.fresh_seed is not None and matching[0].get("tuning") and "fresh" not in matching[0]:
+            matching[0]["fresh"] = fresh_comparison(matching[0], args.fresh_seed)
+        write_json_atomic(args.out, done)
+        print(json.dumps(matching[0]), flush=True)
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    raise SystemExit(main())

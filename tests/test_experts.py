@@ -73,6 +73,59 @@ def test_body_position_cost_gradient_matches_finite_differences(tracker):
         assert numeric == pytest.approx(grad[index], rel=1e-3, abs=1e-4)
 
 
+def test_mpc_swing_clearance_term_holds_swing_soles_above_the_reference_and_lifts_the_plan(tracker):
+    """``ILQRConfig.swing_clearance``: on the reference pose each sole point the reference has off
+    the floor falls short of its target by the margin (cost ``w m^2 / 2`` each), stance soles cost
+    nothing; the gradient is the cost's derivative; and one solve from a swing frame plans the
+    swing foot higher than the same solve without the term."""
+    import dataclasses
+
+    import mujoco
+
+    from npmp_studio.experts.feedback import SOLE_RADIUS_M, sole_points
+
+    base, state, ctrl = tracker
+    config = dataclasses.replace(base.config, swing_clearance=1000.0, swing_clearance_margin=0.03)
+    solver = Tracker(base.body, base.ref_qpos, base.ref_qvel, base.ref_ctrl, base.ref_act, config)
+    nq = solver.model.nq
+    # a foot swings where all its points (heel and toes) are off the floor in the reference
+    heights, swing = solver.ref_soles, solver.ref_swing
+    assert np.all(heights[swing] > 0.01) and not np.any(swing & (heights <= 0.01))
+    swinging = np.flatnonzero(swing.any(axis=1))
+    standing = np.flatnonzero(~swing.any(axis=1))
+    assert len(swinging) > 20 and len(standing) > 0  # a walk: both kinds of frames
+    k = int(swinging[len(swinging) // 2])
+    pose = np.concatenate([solver.ref_qpos[k], solver.ref_qvel[k], solver.ref_act[k]])
+    cost, grad, _ = solver._clearance_terms(pose, k, 1000.0)
+    active = int(swing[k].sum())
+    assert active in (5, 10)  # all of a foot's points
+    assert cost == pytest.approx(0.5 * 1000.0 * 0.03**2 * active, rel=1e-6)
+    still = np.concatenate([solver.ref_qpos[standing[0]], solver.ref_qvel[standing[0]], solver.ref_act[standing[0]]])
+    assert solver._clearance_terms(still, int(standing[0]), 1000.0)[0] == 0.0
+    for index in (0, 2, 4, 9, 13):
+        tangent = np.zeros(solver.nv)
+        tangent[index] = 1e-6
+        bumped = pose.copy()
+        mujoco.mj_integratePos(solver.model, bumped[:nq], tangent, 1.0)
+        numeric = (solver._clearance_terms(bumped, k, 1000.0)[0] - cost) / 1e-6
+        assert numeric == pytest.approx(grad[index], rel=1e-3, abs=1e-3)
+
+    def planned_swing_height(tracker_):
+        plan, _, _ = tracker_.optimise(pose, ctrl[k : k + tracker_.config.horizon].copy(), k)
+        states, _, _, _ = tracker_.rollout(pose, plan, k, False)
+        data = tracker_.data
+        lows = []
+        for t, x in enumerate(states[1:], start=1):
+            reference = solver.ref_swing[min(k + t, len(solver.ref_swing) - 1)]
+            data.qpos[:] = x[:nq]
+            mujoco.mj_kinematics(tracker_.model, data)
+            heights = np.array([point[2] - SOLE_RADIUS_M for _, point in sole_points(tracker_.model, data)])
+            lows.append(heights[reference].min() if reference.any() else np.nan)
+        return np.nanmean(lows)
+
+    assert planned_swing_height(solver) > planned_swing_height(base) + 0.002
+
+
 def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     require_data()
     import json
@@ -219,6 +272,22 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     assert result["reported"]["default"]["0.1"] == {"fall_rate": shipped.fall_rate, "mean_reward": round(shipped.mean_reward, 4)}
     json.dumps(result)  # a plain record
 
+    # Ties on the selection seeds are ranked again on the seeds after them; a tie there too keeps
+    # the default, or else the earliest candidate.
+    from npmp_studio.experts.stage import SELECTION_SEED
+
+    tie_config = TuningConfig(rollouts=2, tie_break_rollouts=3)
+    twins = tune_clip(clip, DEFAULT_REFERENCES, nominals, tie_config, {"twin": DEFAULT_WEIGHTS, "default": DEFAULT_WEIGHTS})
+    assert twins["kept"] == "default" and set(twins["tie_break"]) == {"twin", "default"}
+    assert twins["tie_break_seed"] == SELECTION_SEED + 2
+    again = evaluate(reference, expert.policy, expert.policy.controls, start, 0.1, 3, seed=SELECTION_SEED + 2)
+    assert twins["tie_break"]["default"] == again.fall_rate
+    default_falls = tune_clip(clip, DEFAULT_REFERENCES, nominals, tie_config, {
+        "default": candidates["almost_open_loop"], "first": DEFAULT_WEIGHTS, "second": DEFAULT_WEIGHTS})
+    assert default_falls["selection"]["default"] > default_falls["selection"]["first"]
+    assert default_falls["kept"] == "first" and set(default_falls["tie_break"]) == {"first", "second"}
+    assert "tie_break" not in tune_clip(clip, DEFAULT_REFERENCES, nominals, config, candidates)  # no tie, none
+
 
 def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them(tmp_path):
     import dataclasses
@@ -313,7 +382,8 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
     joint-space step is the weighted sum of the squared height changes (finite differences) of the
     sole points that are off the floor and below the clearance height; stance soles and high soles
     (a foot's heel and toes each count as touching or not) cost nothing, and with
-    ``clearance_single_support`` only a foot whose other foot touches the floor. On the zombie walk, whose expert fell when a swing toe scuffed the floor, the law
+    ``clearance_single_support`` only a foot whose other foot touches the floor; the stance cost
+    weighs the soles of the bodies on the floor alike. On the zombie walk, whose expert fell when a swing toe scuffed the floor, the law
     with the cost falls less under noise 0.1 than the same law without it."""
     import copy
     import dataclasses
@@ -335,6 +405,7 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
     config = FeedbackConfig(clearance=1000.0)
     costs = swing_clearance_costs(body, states[:-1], config)
     swing_only = swing_clearance_costs(body, states[:-1], dataclasses.replace(config, clearance_single_support=True))
+    stance_costs = swing_clearance_costs(body, states[:-1], FeedbackConfig(stance=500.0))
     left, right = ({mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"walker/{side}{name}") for name in ("foot", "toes")}
                    for side in "lr")
     floor = int(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)[0])
@@ -363,6 +434,10 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
         expected_swing = float((weights * other_down) @ (sole_heights(moved) - heights) ** 2)
         np.testing.assert_allclose(step @ swing_only[t, :nv, :nv] @ step, expected_swing, rtol=1e-3, atol=1e-14)
         left_out += bool((weights * ~other_down).any())
+        # the stance cost: every point of a body on the floor, weighted alike
+        on_floor = np.array([500.0 if part in touching else 0.0 for part in parts])
+        expected_stance = float(on_floor @ (sole_heights(moved) - heights) ** 2)
+        np.testing.assert_allclose(step @ stance_costs[t, :nv, :nv] @ step, expected_stance, rtol=1e-3, atol=1e-14)
         np.testing.assert_allclose(costs[t, nv:2 * nv, nv:2 * nv], 0.01 * costs[t, :nv, :nv], atol=1e-12)
         swinging += bool(weights.any())
         standing += any(part in touching and h <= 0.05 for part, h in zip(parts, heights))
@@ -370,6 +445,8 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
 
     with pytest.raises(ValueError, match="needs the nominal states"):
         lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), config)
+    with pytest.raises(ValueError, match="needs the nominal states"):
+        lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), FeedbackConfig(stance=1.0))
     reference = ClipLibrary(DEFAULT_REFERENCES).load("deepmimic_zombie_walk")
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     shipped = nominal_weights(nominal_dir, "deepmimic_zombie_walk") or FeedbackConfig()

@@ -46,6 +46,11 @@ class FeedbackConfig:
     clearance_single_support: bool = False
     """Weight a foot's soles only while the other foot touches the floor (a swing), not in
     flights, take-offs and landings, where holding both feet's heights fights the impact."""
+    stance: float = 0.0
+    """Weight on the height of each sole point whose body touches the floor in the nominal state
+    (per m^2, ``J_z^T J_z`` as for the clearance; ``clearance_velocity`` of it on the vertical
+    velocity): the deepmimic stealthy walk's noisy rollouts fell when a foot that the nominal has
+    down had not landed yet. 0: off."""
 
 
 def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6, centered: bool = False):
@@ -124,7 +129,7 @@ def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackCo
     ``clearance_velocity w J_z^T J_z`` on the velocities, ``J_z`` the point's vertical Jacobian
     and ``w = clearance (1 - h / clearance_height)``: with the default root weight (1 per m^2) a
     centimetre of a low swing foot's height costs what ``sqrt(w)`` centimetres of the root's
-    displacement do."""
+    displacement do. Each point of a body that touches the floor there gets ``w = stance``."""
     model = copy.deepcopy(body.model)
     data = mujoco.MjData(model)
     nq, nv, na = model.nq, model.nv, model.na
@@ -141,12 +146,15 @@ def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackCo
                     for c in data.contact[: data.ncon] if floor in (c.geom1, c.geom2)}
         for part, point in sole_points(model, data):
             height = point[2] - SOLE_RADIUS_M
-            if part in touching or height > config.clearance_height:
+            if part in touching:
+                weight = config.stance
+            elif height > config.clearance_height or (config.clearance_single_support and not touching & other_foot[part]):
                 continue
-            if config.clearance_single_support and not touching & other_foot[part]:
+            else:
+                weight = config.clearance * (1.0 - max(height, 0.0) / config.clearance_height)
+            if weight == 0.0:
                 continue
             mujoco.mj_jac(model, data, jacobian, None, point, part)
-            weight = config.clearance * (1.0 - max(height, 0.0) / config.clearance_height)
             outer = np.outer(jacobian[2], jacobian[2])
             costs[t, :nv, :nv] += weight * outer
             costs[t, nv : 2 * nv, nv : 2 * nv] += config.clearance_velocity * weight * outer
@@ -167,12 +175,12 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
     step. The gains then stiffen most in the directions the action noise pushes hardest."""
     if not 0.0 <= config.risk < 1.0:
         raise ValueError(f"FeedbackConfig.risk must be in [0, 1), got {config.risk}")
-    if config.clearance < 0.0 or config.clearance_height <= 0.0 or config.clearance_velocity < 0.0:
-        raise ValueError(f"FeedbackConfig clearance weights must be >= 0 and its height > 0, got {config}")
+    if config.clearance < 0.0 or config.stance < 0.0 or config.clearance_height <= 0.0 or config.clearance_velocity < 0.0:
+        raise ValueError(f"FeedbackConfig clearance and stance weights must be >= 0 and its height > 0, got {config}")
     extra = None
-    if config.clearance > 0.0:
+    if config.clearance > 0.0 or config.stance > 0.0:
         if states is None or len(states) < len(a):
-            raise ValueError("FeedbackConfig.clearance > 0 needs the nominal states the steps start from")
+            raise ValueError("FeedbackConfig.clearance or .stance > 0 needs the nominal states the steps start from")
         extra = swing_clearance_costs(body, states[: len(a)], config)
     nv = body.nv
     weights = np.zeros(a.shape[1])

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from npmp_studio.experts.feedback import SOLE_BODIES, SOLE_RADIUS_M, sole_points
 from npmp_studio.humanoid import CONTROL_DT_S, PHYSICS_DT_S, Humanoid
 
 
@@ -43,6 +44,16 @@ class ILQRConfig:
     came within 0.01-0.1 of the termination threshold through body-position drift the
     state-space cost let through; on cmu_007_05 this term took the MPC's mean reward from 0.50
     to 0.84 and the feedback expert's falls under noise 0.05 from 85% to 0% (docs/RESULTS.md)."""
+    swing_clearance: float = 0.0
+    """Weight (per m^2) holding each sole point (toe spheres, heel capsules' ends) of a swing foot at
+    least ``swing_clearance_margin`` above where the reference has it: a one-sided (hinge) term
+    through the point's vertical Jacobian. A foot swings where every sole point of it (heel and
+    toes) is higher than ``swing_clearance_from`` in the reference; a stance foot's raised heel or
+    toes are left alone. The feedback experts' noisy walks fell when a low swing toe scuffed the
+    floor (docs/RESULTS.md, "Swing-foot clearance"); this asks the nominal itself for the margin.
+    0: off."""
+    swing_clearance_margin: float = 0.03
+    swing_clearance_from: float = 0.01
     terminal_factor: float = 3.0
     regularisation: float = 1e-3
     fd_eps: float = 1e-6
@@ -71,6 +82,7 @@ class Tracker:
         self.state_weights = weights
         self.tracked = body.tracking_body_ids
         self.ref_bodies = self._reference_body_positions() if config.body_positions > 0 else None
+        self.ref_soles, self.ref_swing = self._reference_sole_heights() if config.swing_clearance > 0 else (None, None)
         self._jacp = np.zeros((3, self.nv))
         self._a = np.zeros((self.nx, self.nx))
         self._b = np.zeros((self.nx, self.nu))
@@ -118,6 +130,44 @@ class Tracker:
             out[k] = self.data.xpos[self.tracked]
         return out
 
+    def _reference_sole_heights(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, P) lowest heights of the sole points along the reference, and (T, P) whether each
+        point's foot swings there (all of that foot's points above ``swing_clearance_from``)."""
+        left = {mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name) for name in SOLE_BODIES[:2]}
+        rows = []
+        for qpos in self.ref_qpos:
+            self.data.qpos[:] = qpos
+            mujoco.mj_kinematics(self.model, self.data)
+            points = sole_points(self.model, self.data)
+            rows.append([point[2] - SOLE_RADIUS_M for _, point in points])
+        heights = np.array(rows)
+        on_left = np.array([part in left for part, _ in points])
+        high = heights > self.config.swing_clearance_from
+        swing = np.where(on_left, high[:, on_left].all(axis=1, keepdims=True), high[:, ~on_left].all(axis=1, keepdims=True))
+        return heights, swing
+
+    def _clearance_terms(self, state, k, weight):
+        """Cost, gradient and Gauss-Newton Hessian of the sole points below their swing targets."""
+        cfg = self.config
+        frame = min(k, len(self.ref_soles) - 1)
+        reference, swing = self.ref_soles[frame], self.ref_swing[frame]
+        if not swing.any():
+            return 0.0, 0.0, 0.0
+        self.data.qpos[:] = state[: self.model.nq]
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        cost, grad, hess = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
+        for (part, point), ref_height, swinging in zip(sole_points(self.model, self.data), reference, swing):
+            shortfall = ref_height + cfg.swing_clearance_margin - (point[2] - SOLE_RADIUS_M)
+            if not swinging or shortfall <= 0.0:
+                continue
+            mujoco.mj_jac(self.model, self.data, self._jacp, None, point, part)
+            row = self._jacp[2]
+            cost += 0.5 * weight * shortfall**2
+            grad -= weight * shortfall * row
+            hess += weight * np.outer(row, row)
+        return cost, grad, hess
+
     def _body_terms(self, state, k, weight):
         """Cost, gradient and Gauss-Newton Hessian of the tracked bodies' position error."""
         self.data.qpos[:] = state[: self.model.nq]
@@ -142,6 +192,11 @@ class Tracker:
             cost += body_cost
             lx[: self.nv] += body_grad
             lxx[: self.nv, : self.nv] += body_hess
+        if self.ref_soles is not None:
+            sole_cost, sole_grad, sole_hess = self._clearance_terms(state, k, self.config.swing_clearance * factor)
+            cost += sole_cost
+            lx[: self.nv] += sole_grad
+            lxx[: self.nv, : self.nv] += sole_hess
         if control is None:
             return cost, lx, lxx, None, None
         du = control - self.ref_ctrl[min(k, len(self.ref_ctrl) - 1)]

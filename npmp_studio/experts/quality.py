@@ -12,6 +12,10 @@ LOCOMOTION = ("walk", "run")
 def settings_kept(record: dict) -> str:
     """Which MPC run the clip kept: "main" (the stage's settings, no other settings tried) or
     the body-position weight of the kept run, with every tried run's selection-seed falls."""
+    nominal = record.get("nominal")
+    if nominal is not None:  # a nominal from a probe's MPC run replaced the stage's
+        changed = ", ".join(f"{key} {value:g}" for key, value in nominal["mpc"].items() if key != "horizon")
+        return f"{nominal['source']}: {changed or 'the stage settings'}, horizon {nominal['mpc']['horizon']}"
     selection = record.get("selection")
     if selection is None:
         return "main"

@@ -87,6 +87,8 @@ class ExpertConfig:
         if not self.feedback.clearance:  # the clearance cost off: the key the caches fitted before it have
             for name in ("clearance", "clearance_height", "clearance_velocity", "clearance_single_support"):
                 del feedback[name]
+        if not self.feedback.stance:  # likewise the stance cost
+            del feedback["stance"]
         text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": feedback,
                            "rollouts": self.rollouts}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:12]

@@ -8,7 +8,7 @@ linearisation, evaluated on the selection seeds (not the reported ones), and the
 candidate that falls least there (the default on a tie); the reported numbers are then measured
 on the reported seeds, for the default and the kept candidate side by side.
 
-    python -m npmp_studio.experts.tuning --out runs/tuning/shard0.json [--shard 0/2] [--clips A B ...]
+    python -m npmp_studio.experts.tuning --out runs/tuning/shard0.json [--shard 0/2] [--clips A B ...] [--tie-break 40]
     python -m npmp_studio.experts.tuning --apply runs/tuning/shard0.json runs/tuning/shard1.json
 
 ``--apply`` writes each kept candidate into the shipped expert: the weights into its nominal
@@ -76,6 +76,10 @@ class TuningConfig:
     rollouts: int = 20
     selection_noise: float = 0.1
     """Candidates are ranked by falls at this noise (the level at which most experts fall)."""
+    tie_break_rollouts: int = 0
+    """When several candidates tie at the fewest selection falls (often all at 0 of 20), rank the
+    tied ones again on this many further selection seeds (those after the first ``rollouts``),
+    by their falls over all; 0: the tie keeps the default, else the earliest candidate."""
 
 
 def falls_on_seeds(reference, policy: FeedbackPolicy, controls: np.ndarray, start: np.ndarray, rollouts: int = 20) -> dict:
@@ -101,7 +105,14 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     selection = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts,
                                 seed=SELECTION_SEED).fall_rate for name, policy in policies.items()}
     best = min(selection.values())
-    kept = "default" if selection["default"] == best else min((n for n in selection if selection[n] == best), key=list(candidates).index)
+    tied = [name for name in candidates if selection[name] == best]
+    tie_break = {}
+    if config.tie_break_rollouts > 0 and len(tied) > 1:
+        tie_break = {name: evaluate(reference, policies[name], controls, states[0], config.selection_noise, config.tie_break_rollouts,
+                                    seed=SELECTION_SEED + config.rollouts).fall_rate for name in tied}
+        fewest = min(tie_break.values())
+        tied = [name for name in tied if tie_break[name] == fewest]
+    kept = "default" if "default" in tied else tied[0]
     reported = {}
     for name in dict.fromkeys(["default", kept]):
         reported[name] = {}
@@ -110,6 +121,7 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
             reported[name][str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
     return {"clip": clip, "kept": kept, "weights": dataclasses.asdict(candidates[kept]), "selection": selection,
             "selection_seed": SELECTION_SEED, "selection_noise": config.selection_noise, "reported": reported,
+            **({"tie_break": tie_break, "tie_break_seed": SELECTION_SEED + config.rollouts} if tie_break else {}),
             "seconds": round(time.perf_counter() - started, 1)}
 
 
@@ -137,7 +149,8 @@ def apply_tuning(results: list[dict], nominal_dir: Path, summary_path: Path) -> 
             record["noise"] = result["reported"][kept]
         record["feedback"] = {"kept": kept, "weights": result["weights"], "selection_fall_rates": result["selection"],
                               "selection_seed": result["selection_seed"], "selection_noise": result["selection_noise"],
-                              "default_noise": result["reported"]["default"]}
+                              "default_noise": result["reported"]["default"],
+                              **{key: result[key] for key in ("tie_break", "tie_break_seed") if key in result}}
     write_json_atomic(summary_path, records)
     return changed
 
@@ -150,7 +163,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--apply", type=Path, nargs="+", default=None, help="--out files whose kept weights go into the shipped experts")
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
+    parser.add_argument("--tie-break", type=int, default=0, help="TuningConfig.tie_break_rollouts (0: a tie keeps the default)")
     args = parser.parse_args(argv)
+    if args.tie_break < 0:
+        parser.error(f"--tie-break must be >= 0, got {args.tie_break}")
     nominal_dir = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
     if args.apply:
         results = [result for path in args.apply for result in json.loads(path.read_text())]
@@ -167,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in finished:
             continue
-        result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir)
+        result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, TuningConfig(tie_break_rollouts=args.tie_break))
         done.append(result)
         falls = {name: result["reported"][name]["0.1"]["fall_rate"] for name in result["reported"]}
         print(f"{clip}: kept {result['kept']} (falls at 0.1 {falls}; {result['seconds']} s)", flush=True)
