@@ -6,7 +6,13 @@ the chosen laws' mean fall rate on the fresh seeds is lower than the shipped law
 levels.
 
     python bench/apply_variant.py OUT.json SUFFIX MEASURED.json [MEASURED.json ...]
+    python bench/apply_variant.py --per-clip OUT.json SUFFIX MEASURED.json   # one clip, the nominal rule
     python -m npmp_studio.experts.tuning --apply OUT.json
+
+``--per-clip`` is for a change measured on a clip or two that already fall in few rollouts (a
+mean over clips says little there): a clip keeps the change if it fell less on the selection
+seeds and no more on the fresh seeds at either noise level, the rule ``bench/mpc_horizon.py``
+ships a new nominal by.
 
 ``SUFFIX`` names the kept law (``<shipped kept>_<SUFFIX>``). It checks first that each
 measurement's shipped law has the weights the shipped nominal carries, and warns where its falls
@@ -29,7 +35,7 @@ from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
 NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 
 
-def choose(measured: list[dict], records: dict[str, dict], suffix: str) -> tuple[list[dict], dict]:
+def choose(measured: list[dict], records: dict[str, dict], suffix: str, per_clip: bool = False) -> tuple[list[dict], dict]:
     """The tuning-format results of the clips that keep the change, and the fresh-seed means."""
     kept, means = [], {"shipped": {}, "chosen": {}}
     for level in map(str, NOISE_LEVELS):
@@ -46,6 +52,9 @@ def choose(measured: list[dict], records: dict[str, dict], suffix: str) -> tuple
                 print(f"warning: {clip}: the shipped law fell {result['shipped'][level]['fall_rate']} at {level} here, "
                       f"the record says {record['noise'][level]['fall_rate']}", file=sys.stderr)
         better = result["variant"]["selection_0.1"] < result["shipped"]["selection_0.1"]
+        if per_clip:
+            better = better and all(result["variant"][level]["fresh_fall_rate"] <= result["shipped"][level]["fresh_fall_rate"]
+                                    for level in map(str, NOISE_LEVELS))
         chosen = result["variant" if better else "shipped"]
         for level in map(str, NOISE_LEVELS):
             means["shipped"][level] += result["shipped"][level]["fresh_fall_rate"] / len(measured)
@@ -60,25 +69,34 @@ def choose(measured: list[dict], records: dict[str, dict], suffix: str) -> tuple
         reported = {"default": feedback.get("default_noise", record["noise"]),
                     name: {level: {key: result["variant"][level][key] for key in ("fall_rate", "mean_reward")}
                            for level in map(str, NOISE_LEVELS)}}
+        fresh = {law: {level: result[key][level]["fresh_fall_rate"] for level in map(str, NOISE_LEVELS)}
+                 for law, key in (("shipped", "shipped"), (name, "variant"))}
         kept.append({"clip": clip, "kept": name, "weights": weights, "selection": selection, "selection_seed": SELECTION_SEED,
-                     "selection_noise": 0.1, "reported": reported, "variant_fresh": {level: result["variant"][level]["fresh_fall_rate"]
-                                                                                    for level in map(str, NOISE_LEVELS)}})
+                     "selection_noise": 0.1, "reported": reported,
+                     # both laws on the same seeds (the selection's more than the tuning's 20 with --selection-rollouts)
+                     "variant_selection": {"rollouts": result.get("selection_rollouts", 20), "shipped": result["shipped"]["selection_0.1"],
+                                           name: result["variant"]["selection_0.1"]},
+                     "variant_fresh": {"seed": result["fresh_seed"], "rollouts": result.get("fresh_rollouts", 40), **fresh}})
     return kept, means
 
 
 def main(argv: list[str]) -> int:
+    per_clip = argv[:1] == ["--per-clip"]
+    argv = argv[1:] if per_clip else argv
     if len(argv) < 3:
         print(__doc__, file=sys.stderr)
         return 2
     out, suffix = Path(argv[0]), argv[1]
     measured = [result for path in argv[2:] for result in json.loads(Path(path).read_text())]
     records = {record["clip"]: record for record in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
-    kept, means = choose(measured, records, suffix)
+    kept, means = choose(measured, records, suffix, per_clip)
     lower = all(means["chosen"][level] < means["shipped"][level] for level in means["chosen"])
+    if per_clip:
+        lower = bool(kept)  # each kept clip passed the rule itself
     print(f"{len(kept)} of {len(measured)} clips keep the change; fresh-seed mean falls shipped -> chosen: "
           + ", ".join(f"{level}: {means['shipped'][level]:.3f} -> {means['chosen'][level]:.3f}" for level in means["chosen"]))
     if not lower:
-        print("not lower at both noise levels: nothing written")
+        print("no clip passed the rule: nothing written" if per_clip else "not lower at both noise levels: nothing written")
         return 1
     write_json_atomic(out, kept)
     print(f"wrote {out}: " + ", ".join(f"{r['clip']} ({r['kept']})" for r in kept))

@@ -9,6 +9,11 @@ mean fall rate.
 
     OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json [--shard K/N] [--clips A B ...] [--risk 0.95]    # resumable
     OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json --set clearance=1000 clearance_height=0.08 --fresh-seed 4000
+    OPENBLAS_NUM_THREADS=1 python bench/risk_gains.py OUT.json --clips cmu_007_05 --set stance=100 --selection-rollouts 60
+
+``--selection-rollouts 60`` runs the selection seeds 1000-1059 (the tuning's 20 and its 40
+tie-break seeds), for a clip whose law falls in one rollout of 20 or none; ``--fresh-rollouts``
+likewise more fresh seeds.
 
 It was first run on the plain laws (the assets of commit 6b88e69); the shipped laws now carry
 ``risk`` = 0.95 themselves, so on today's assets ``--risk`` compares another share with it. The
@@ -38,7 +43,8 @@ NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 FRESH_SEED, FRESH_ROLLOUTS = 2000, 40
 
 
-def measure(clip: str, changes: dict[str, float | bool], fresh_seed: int = FRESH_SEED) -> dict:
+def measure(clip: str, changes: dict[str, float | bool], fresh_seed: int = FRESH_SEED, selection_rollouts: int = 20,
+            fresh_rollouts: int = FRESH_ROLLOUTS) -> dict:
     started = time.perf_counter()
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     states, controls = load_nominal(NOMINAL_DIR, clip)
@@ -46,12 +52,16 @@ def measure(clip: str, changes: dict[str, float | bool], fresh_seed: int = FRESH
     body = load_humanoid()
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     result: dict = {"clip": clip, "weights": dataclasses.asdict(weights), "changes": changes, "fresh_seed": fresh_seed}
+    if selection_rollouts != 20:
+        result["selection_rollouts"] = selection_rollouts
+    if fresh_rollouts != FRESH_ROLLOUTS:
+        result["fresh_rollouts"] = fresh_rollouts
     for name, config in (("shipped", weights), ("variant", dataclasses.replace(weights, **changes))):
         policy = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, config, states).astype(np.float32).astype(float))
-        result[name] = {"selection_0.1": evaluate(reference, policy, controls, states[0], 0.1, 20, seed=SELECTION_SEED).fall_rate}
+        result[name] = {"selection_0.1": evaluate(reference, policy, controls, states[0], 0.1, selection_rollouts, seed=SELECTION_SEED).fall_rate}
         for noise in NOISE_LEVELS:
             reported = evaluate(reference, policy, controls, states[0], noise, 20)
-            fresh = evaluate(reference, policy, controls, states[0], noise, FRESH_ROLLOUTS, seed=fresh_seed)
+            fresh = evaluate(reference, policy, controls, states[0], noise, fresh_rollouts, seed=fresh_seed)
             result[name][str(noise)] = {"fall_rate": reported.fall_rate, "mean_reward": round(reported.mean_reward, 4),
                                         "fresh_fall_rate": fresh.fall_rate}
     result["seconds"] = round(time.perf_counter() - started, 1)
@@ -66,7 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--risk", type=float, default=None, help=f"shorthand for --set risk=R (the default: risk={RISK})")
     parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="FeedbackConfig fields the variant changes")
     parser.add_argument("--fresh-seed", type=int, default=FRESH_SEED)
+    parser.add_argument("--selection-rollouts", type=int, default=20,
+                        help="rollouts at 0.1 from the selection seed (more, e.g. 60, for a clip that falls in few)")
+    parser.add_argument("--fresh-rollouts", type=int, default=FRESH_ROLLOUTS, help="rollouts per noise level from the fresh seed")
     args = parser.parse_args(argv)
+    if args.selection_rollouts < 1 or args.fresh_rollouts < 1:
+        parser.error(f"--selection-rollouts and --fresh-rollouts must be >= 1, got {args.selection_rollouts} and {args.fresh_rollouts}")
     fields = {field.name for field in dataclasses.fields(FeedbackConfig)}
     changes: dict[str, float | bool] = {}
     for item in args.set:
@@ -88,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in {d["clip"] for d in done}:
             continue
-        done.append(measure(clip, changes, args.fresh_seed))
+        done.append(measure(clip, changes, args.fresh_seed, args.selection_rollouts, args.fresh_rollouts))
         write_json_atomic(args.out, done)
         print(json.dumps(done[-1]), flush=True)
     return 0

@@ -150,7 +150,7 @@ def apply_tuning(results: list[dict], nominal_dir: Path, summary_path: Path) -> 
         record["feedback"] = {"kept": kept, "weights": result["weights"], "selection_fall_rates": result["selection"],
                               "selection_seed": result["selection_seed"], "selection_noise": result["selection_noise"],
                               "default_noise": result["reported"]["default"],
-                              **{key: result[key] for key in ("tie_break", "tie_break_seed") if key in result}}
+                              **{key: result[key] for key in ("tie_break", "tie_break_seed", "variant_selection", "variant_fresh") if key in result}}
     write_json_atomic(summary_path, records)
     return changed
 

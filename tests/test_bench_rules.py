@@ -1,0 +1,58 @@
+"""The rules by which a measured feedback-law change ships (``bench/apply_variant.py``): they
+decide what goes into ``assets/experts.json``, so they are tested on the shipped records."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+
+import pytest
+
+from npmp_studio.experts.feedback import FeedbackConfig
+from npmp_studio.experts.nominal import nominal_weights
+from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, REPO_ROOT
+
+CLIP = "cmu_007_05"
+
+
+def _apply_variant():
+    spec = importlib.util.spec_from_file_location("apply_variant", REPO_ROOT / "bench" / "apply_variant.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _measured(selection: tuple[float, float], fresh_01: tuple[float, float], rollouts: int = 60) -> dict:
+    """A ``bench/risk_gains.py`` result for the shipped law (first of each pair) and a variant."""
+    weights = dataclasses.asdict(nominal_weights(DEFAULT_EXPERTS_SUMMARY.parent / "experts", CLIP) or FeedbackConfig())
+    record = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}[CLIP]
+    result = {"clip": CLIP, "weights": weights, "changes": {"clearance": 300.0}, "fresh_seed": 4000, "selection_rollouts": rollouts}
+    for k, name in enumerate(("shipped", "variant")):
+        result[name] = {"selection_0.1": selection[k]}
+        for level in ("0.05", "0.1"):
+            reported = record["noise"][level] if name == "shipped" else {"fall_rate": 0.0, "mean_reward": 0.5}
+            result[name][level] = {**reported, "fresh_fall_rate": fresh_01[k] if level == "0.1" else 0.0}
+    return result
+
+
+@pytest.mark.parametrize(("selection", "fresh", "kept_per_clip", "kept_batch"), [
+    ((0.05, 0.0), (0.025, 0.025), True, True),     # fewer selection falls, fresh no more
+    ((0.05, 0.0), (0.025, 0.05), False, True),     # the per-clip rule also asks the fresh seeds
+    ((0.05, 0.05), (0.025, 0.0), False, False),    # a tie on the selection seeds keeps the shipped law
+])
+def test_per_clip_rule_asks_fewer_selection_falls_and_no_more_fresh_falls(selection, fresh, kept_per_clip, kept_batch):
+    module = _apply_variant()
+    records = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
+    measured = [_measured(selection, fresh)]
+    per_clip, _ = module.choose(measured, records, "clear300", per_clip=True)
+    batch, means = module.choose(measured, records, "clear300")
+    assert bool(per_clip) == kept_per_clip and bool(batch) == kept_batch
+    assert means["shipped"]["0.1"] == pytest.approx(fresh[0])
+    for kept in per_clip:
+        shipped_kept = records[CLIP]["feedback"]["kept"]
+        assert kept["kept"] == f"{shipped_kept}_clear300" and kept["weights"]["clearance"] == 300.0
+        assert kept["variant_selection"] == {"rollouts": 60, "shipped": selection[0], kept["kept"]: selection[1]}
+        assert kept["variant_fresh"] == {"seed": 4000, "rollouts": 40, "shipped": {"0.05": 0.0, "0.1": fresh[0]},
+                                         kept["kept"]: {"0.05": 0.0, "0.1": fresh[1]}}
+        assert kept["selection"][kept["kept"]] == selection[1]
