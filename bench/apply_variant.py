@@ -6,8 +6,11 @@ the chosen laws' mean fall rate on the fresh seeds is lower than the shipped law
 levels.
 
     python bench/apply_variant.py OUT.json SUFFIX MEASURED.json [MEASURED.json ...]
-    python bench/apply_variant.py --per-clip OUT.json SUFFIX MEASURED.json   # one clip, the nominal rule
+    python bench/apply_variant.py --per-clip [--name NAME] OUT.json SUFFIX MEASURED.json   # one clip, the nominal rule
     python -m npmp_studio.experts.tuning --apply OUT.json
+
+``--name NAME`` (with ``--per-clip``) names the kept law outright, for a change that makes the
+shipped law another candidate (e.g. ``--set position=1 ... stance=100``: default_risk_stance).
 
 ``--per-clip`` is for a change measured on a clip or two that already fall in few rollouts (a
 mean over clips says little there): a clip keeps the change if it fell less on the selection
@@ -35,7 +38,8 @@ from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
 NOMINAL_DIR = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
 
 
-def choose(measured: list[dict], records: dict[str, dict], suffix: str, per_clip: bool = False) -> tuple[list[dict], dict]:
+def choose(measured: list[dict], records: dict[str, dict], suffix: str, per_clip: bool = False,
+           name: str | None = None) -> tuple[list[dict], dict]:
     """The tuning-format results of the clips that keep the change, and the fresh-seed means."""
     kept, means = [], {"shipped": {}, "chosen": {}}
     for level in map(str, NOISE_LEVELS):
@@ -62,20 +66,20 @@ def choose(measured: list[dict], records: dict[str, dict], suffix: str, per_clip
         if not better:
             continue
         feedback = record.get("feedback", {})
-        name = f"{feedback.get('kept', 'default')}_{suffix}"
+        kept_name = name or f"{feedback.get('kept', 'default')}_{suffix}"
         weights = dataclasses.asdict(dataclasses.replace(FeedbackConfig(**result["weights"]), **result["changes"]))
         selection = dict(feedback.get("selection_fall_rates", {}))
-        selection[name] = result["variant"]["selection_0.1"]
+        selection[kept_name] = result["variant"]["selection_0.1"]
         reported = {"default": feedback.get("default_noise", record["noise"]),
-                    name: {level: {key: result["variant"][level][key] for key in ("fall_rate", "mean_reward")}
-                           for level in map(str, NOISE_LEVELS)}}
+                    kept_name: {level: {key: result["variant"][level][key] for key in ("fall_rate", "mean_reward")}
+                                for level in map(str, NOISE_LEVELS)}}
         fresh = {law: {level: result[key][level]["fresh_fall_rate"] for level in map(str, NOISE_LEVELS)}
-                 for law, key in (("shipped", "shipped"), (name, "variant"))}
-        kept.append({"clip": clip, "kept": name, "weights": weights, "selection": selection, "selection_seed": SELECTION_SEED,
+                 for law, key in (("shipped", "shipped"), (kept_name, "variant"))}
+        kept.append({"clip": clip, "kept": kept_name, "weights": weights, "selection": selection, "selection_seed": SELECTION_SEED,
                      "selection_noise": 0.1, "reported": reported,
                      # both laws on the same seeds (the selection's more than the tuning's 20 with --selection-rollouts)
                      "variant_selection": {"rollouts": result.get("selection_rollouts", 20), "shipped": result["shipped"]["selection_0.1"],
-                                           name: result["variant"]["selection_0.1"]},
+                                           kept_name: result["variant"]["selection_0.1"]},
                      "variant_fresh": {"seed": result["fresh_seed"], "rollouts": result.get("fresh_rollouts", 40), **fresh}})
     return kept, means
 
@@ -83,13 +87,19 @@ def choose(measured: list[dict], records: dict[str, dict], suffix: str, per_clip
 def main(argv: list[str]) -> int:
     per_clip = argv[:1] == ["--per-clip"]
     argv = argv[1:] if per_clip else argv
+    name = None
+    if per_clip and argv[:1] == ["--name"] and len(argv) > 1:
+        name, argv = argv[1], argv[2:]
     if len(argv) < 3:
         print(__doc__, file=sys.stderr)
         return 2
     out, suffix = Path(argv[0]), argv[1]
     measured = [result for path in argv[2:] for result in json.loads(Path(path).read_text())]
     records = {record["clip"]: record for record in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
-    kept, means = choose(measured, records, suffix, per_clip)
+    if name is not None and (len(measured) != 1 or name == "default"):
+        print(f"--name names one clip's changed law (not 'default'); got {name!r} for {len(measured)} measurements", file=sys.stderr)
+        return 2
+    kept, means = choose(measured, records, suffix, per_clip, name)
     lower = all(means["chosen"][level] < means["shipped"][level] for level in means["chosen"])
     if per_clip:
         lower = bool(kept)  # each kept clip passed the rule itself

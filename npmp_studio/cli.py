@@ -79,6 +79,7 @@ def references(
     retry: bool = True,
     polish: bool = True,
     first_from: Path | None = None,
+    merge: bool = False,
 ) -> int:
     """Make every reference physically consistent: contact labels, stance/flight repair,
     dynamics-aware optimisation, and the feed-forward nominal for the experts.
@@ -107,6 +108,9 @@ def references(
             each clip's first try is its stored reference, measured again, and only the clips
             that miss the targets are optimised again; the others stay exactly as stored, so
             the experts made on them still match.
+        merge: Write the clips made (--clip) into OUT in place of their namesakes, keeping OUT's
+            other clips and REPORT's other entries (e.g. one clip made again with
+            --floating-support in the shipped library).
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import ContactConfig
@@ -128,9 +132,9 @@ def references(
         return 2
     try:
         reports = build_references(library, out, work_dir=work_dir, report=report, names=list(clip) or None,
-                                   workers=workers, config=config, first_from=first_from)
+                                   workers=workers, config=config, first_from=first_from, merge=merge)
     except ValueError as error:
-        print(f"npmp-studio references: --first-from: {error}", file=sys.stderr)
+        print(f"npmp-studio references: {error}", file=sys.stderr)
         return 2
     print(f"wrote {out}: {len(reports)} clips; report in {report}")
     return 0

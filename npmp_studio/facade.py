@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,19 +139,28 @@ def build_references(
     progress: bool = True,
     config=None,
     first_from: str | Path | None = None,
+    merge: bool = False,
 ) -> dict[str, dict]:
     """The references stage (contacts, repair, dynamics-aware optimisation, feed-forward) over
     a library; resumable through ``work_dir``; returns ``{clip: report}``. ``config``: a
     :class:`npmp_studio.references.stage.ReferenceConfig` (default: the shipped settings).
     ``first_from``: a references library whose stored references are each clip's first try
-    (only clips that miss the targets are optimised again)."""
+    (only clips that miss the targets are optimised again). ``merge``: the clips made replace
+    their namesakes in ``out`` and in ``report``, the other clips and entries kept."""
     from npmp_studio.references.stage import ReferenceConfig
     from npmp_studio.references.stage import build_references as run_stage
 
+    if merge and report is not None and Path(report).is_file():
+        try:  # read before the stage runs, so a bad report fails before any work or write
+            earlier = json.loads(Path(report).read_text())["clips"]
+        except (ValueError, KeyError, TypeError) as error:
+            raise ValueError(f"{report}: not a references report to merge into ({error!r})") from None
+    else:
+        earlier = {}
     reports = run_stage(library, out, work_dir=work_dir, names=names, workers=workers, progress=progress,
-                        config=config or ReferenceConfig(), first_from=first_from)
+                        config=config or ReferenceConfig(), first_from=first_from, merge=merge)
     if report is not None:
-        write_json_atomic(report, {"clips": reports})
+        write_json_atomic(report, {"clips": {**earlier, **reports}})
     return reports
 
 

@@ -56,3 +56,10 @@ def test_per_clip_rule_asks_fewer_selection_falls_and_no_more_fresh_falls(select
         assert kept["variant_fresh"] == {"seed": 4000, "rollouts": 40, "shipped": {"0.05": 0.0, "0.1": fresh[0]},
                                          kept["kept"]: {"0.05": 0.0, "0.1": fresh[1]}}
         assert kept["selection"][kept["kept"]] == selection[1]
+
+
+def test_a_named_law_keeps_its_name():
+    module = _apply_variant()
+    records = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
+    kept, _ = module.choose([_measured((0.05, 0.0), (0.025, 0.0))], records, "unused", per_clip=True, name="default_risk_stance")
+    assert [k["kept"] for k in kept] == ["default_risk_stance"] and kept[0]["reported"]["default_risk_stance"]["0.1"]["fall_rate"] == 0.0

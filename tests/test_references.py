@@ -220,6 +220,44 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
                          progress=False, first_from=tmp_path / "missing.h5")
 
 
+def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shipped, tmp_path):
+    """``merge``: the clips made replace their namesakes in an existing library and report, the
+    rest stay as they were; a clip made with floating support says so in its report."""
+    import json
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_REFERENCES, build_references
+    from npmp_studio.references.contacts import ContactConfig
+    from npmp_studio.references.stage import ReferenceConfig
+
+    out, report, work = tmp_path / "out.h5", tmp_path / "report.json", tmp_path / "work"
+    plain = ReferenceConfig(retry_optimise=(), polish_optimise=())
+    first = build_references(shipped.library_path, out, work_dir=work, report=report, names=["deepmimic_walk", "cmu_002_01"],
+                             config=plain, progress=False, first_from=DEFAULT_REFERENCES)
+    kept_qpos = ClipLibrary(out).load("cmu_002_01").qpos
+    floating = ReferenceConfig(retry_optimise=(), polish_optimise=(), contacts=ContactConfig(floating_support_m=0.2))
+    made = build_references(shipped.library_path, out, work_dir=work, report=report, names=["deepmimic_walk"],
+                            config=floating, progress=False, first_from=DEFAULT_REFERENCES, merge=True)
+    library, stored = ClipLibrary(out), json.loads(report.read_text())["clips"]
+    assert library.names() == ["cmu_002_01", "deepmimic_walk"] and sorted(stored) == library.names()
+    np.testing.assert_array_equal(library.load("cmu_002_01").qpos, kept_qpos)
+    assert stored["cmu_002_01"] == json.loads(json.dumps(first["cmu_002_01"]))
+    assert made["deepmimic_walk"]["floating_support_m"] == 0.2 and stored["deepmimic_walk"]["floating_support_m"] == 0.2
+    assert library.load("deepmimic_walk").info.report.notes["references"]["floating_support_m"] == 0.2
+    assert "floating_support_m" not in stored["cmu_002_01"]
+    from npmp_studio.references.quality import quality_markdown
+    assert "- Made with floating support (raised stances taken as support, put on the floor): deepmimic_walk (0.2 m)" in quality_markdown(stored)
+    # Without merge the library holds the clips made only; a report that is not one fails first.
+    build_references(shipped.library_path, out, work_dir=work, names=["deepmimic_walk"], config=floating, progress=False,
+                     first_from=DEFAULT_REFERENCES)
+    assert ClipLibrary(out).names() == ["deepmimic_walk"]
+    report.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="report.json: not a references report"):
+        build_references(shipped.library_path, out, work_dir=work, report=report, names=["cmu_002_01"], config=plain,
+                         progress=False, first_from=DEFAULT_REFERENCES, merge=True)
+    assert ClipLibrary(out).names() == ["deepmimic_walk"]
+
+
 def test_feedforward_holds_a_standing_pose_with_its_torques():
     body = load_humanoid()
     qpos = _standing()

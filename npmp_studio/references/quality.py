@@ -89,6 +89,9 @@ def quality_markdown(reports: dict[str, dict]) -> str:
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
+    grounded = sorted(f"{name} ({r['floating_support_m']:g} m)" for name, r in reports.items() if "floating_support_m" in r)
+    if grounded:
+        summary.append(f"- Made with floating support (raised stances taken as support, put on the floor): {', '.join(grounded)}")
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
 
 

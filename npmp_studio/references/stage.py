@@ -397,12 +397,15 @@ def build_references(
     workers: int = 1,
     progress: bool = True,
     first_from: str | Path | None = None,
+    merge: bool = False,
 ) -> dict[str, dict]:
     """Run the stage on every clip (or ``names``); returns ``{clip: report}``. ``first_from``:
     a references library an earlier run wrote; each clip's first try is its stored reference
     (re-measured, see :func:`stored_first_try`) instead of a new optimisation, so only the
     clips that miss the targets are optimised again (and change only if a retry or a slower
-    speed meets them)."""
+    speed meets them). ``merge``: the clips made replace those of the same name in an existing
+    ``out_path``, whose other clips stay as they are (else ``out_path`` holds these clips only).
+    A clip made with ``config.contacts.floating_support_m`` set says so in its report."""
     library = ClipLibrary(library_path)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -427,6 +430,8 @@ def build_references(
     for name in names:
         clip = library.load(name)
         result = _load(paths[name], digests[name])
+        if config.contacts.floating_support_m is not None:  # the clip's labels took raised support as stance
+            result = dataclasses.replace(result, report={**result.report, "floating_support_m": config.contacts.floating_support_m})
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
@@ -441,5 +446,5 @@ def build_references(
         extras[name] = {"contacts": result.contacts.astype(np.uint8), "ctrl": result.ctrl.astype(np.float32),
                         "act0": result.act0.astype(np.float32)}
         reports[name] = result.report
-    write_library(out_path, clips, append=False, extras=extras)
+    write_library(out_path, clips, append=merge, extras=extras)
     return reports
