@@ -134,12 +134,17 @@ def _tag(horizon: int, settings: dict) -> str:
     return "_".join([str(horizon)] + [f"{key}={value}" for key, value in sorted(settings.items())])
 
 
-def _setting(text: str) -> tuple[str, float]:
+def _setting(text: str) -> tuple[str, float | int]:
     key, _, value = text.partition("=")
-    fields = {field.name for field in dataclasses.fields(ILQRConfig)}
-    if key not in fields or not value:
-        raise argparse.ArgumentTypeError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
-    return key, float(value)
+    defaults = {field.name: field.default for field in dataclasses.fields(ILQRConfig)}
+    if key not in defaults or not value:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(defaults)}")
+    # A count (horizon, iterations per step) must stay an int: ILQRConfig loops over it.
+    kind = int if isinstance(defaults[key], int) else float
+    try:
+        return key, kind(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: {key} takes {'an integer' if kind is int else 'a number'}") from None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,11 +16,15 @@ from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, REPO_ROOT
 CLIP = "cmu_007_05"
 
 
-def _apply_variant():
-    spec = importlib.util.spec_from_file_location("apply_variant", REPO_ROOT / "bench" / "apply_variant.py")
+def _bench(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _apply_variant():
+    return _bench("apply_variant")
 
 
 def _measured(selection: tuple[float, float], fresh_01: tuple[float, float], rollouts: int = 60) -> dict:
@@ -63,3 +67,15 @@ def test_a_named_law_keeps_its_name():
     records = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
     kept, _ = module.choose([_measured((0.05, 0.0), (0.025, 0.0))], records, "unused", per_clip=True, name="default_risk_stance")
     assert [k["kept"] for k in kept] == ["default_risk_stance"] and kept[0]["reported"]["default_risk_stance"]["0.1"]["fall_rate"] == 0.0
+
+
+def test_an_mpc_setting_keeps_the_type_of_its_field():
+    """``bench/mpc_horizon.py --set``: counts stay integers (a float count crashed the MPC loop),
+    numbers stay floats, and a bad value is refused up front."""
+    setting = _bench("mpc_horizon")._setting
+    assert setting("iterations_per_step=4") == ("iterations_per_step", 4)
+    assert isinstance(setting("iterations_per_step=4")[1], int)
+    assert setting("control=0.1") == ("control", 0.1)
+    for bad in ("iterations_per_step=2.5", "control=soft", "no_such_field=1"):
+        with pytest.raises(Exception, match="--set"):
+            setting(bad)
