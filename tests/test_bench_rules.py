@@ -79,3 +79,19 @@ def test_an_mpc_setting_keeps_the_type_of_its_field():
     for bad in ("iterations_per_step=2.5", "control=soft", "no_such_field=1"):
         with pytest.raises(Exception, match="--set"):
             setting(bad)
+
+
+def test_fresh_seed_sets_pool_into_per_clip_fall_counts():
+    """``bench/fresh_seeds.py --pool``: each seed set keeps its own never-fall count, and a clip's
+    falls add up over the sets in rollouts, not in rates (a 40-rollout set weighs twice a 20)."""
+    fresh_seeds = _bench("fresh_seeds")
+    results = [{"clip": "a", "seed": 5000, "rollouts": 40, "0.05": 0.0, "0.1": 0.05},
+               {"clip": "b", "seed": 5000, "rollouts": 40, "0.05": 0.0, "0.1": 0.0},
+               {"clip": "a", "seed": 6000, "rollouts": 20, "0.05": 0.05, "0.1": 0.0},
+               {"clip": "b", "seed": 6000, "rollouts": 20, "0.05": 0.0, "0.1": 0.1}]
+    lines = fresh_seeds.pooled(results).splitlines()
+    assert lines[0] == "seeds 5000-5039 (40 rollouts): never falling at 0.05: 2/2, 0.1: 1/2"
+    assert lines[1] == "seeds 6000-6019 (20 rollouts): never falling at 0.05: 1/2, 0.1: 1/2"
+    assert lines[3:] == ["  a: 1/60, 2/60", "  b: 0/60, 2/60"]
+    with pytest.raises(SystemExit):
+        fresh_seeds.main(["--shard", "2/2", "out.json"])
