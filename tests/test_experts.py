@@ -126,6 +126,45 @@ def test_mpc_swing_clearance_term_holds_swing_soles_above_the_reference_and_lift
     assert planned_swing_height(solver) > planned_swing_height(base) + 0.002
 
 
+def test_mpc_restarts_from_a_given_state_and_truncate_plans_no_further_than_the_clip(monkeypatch):
+    """``run_expert`` re-plans a nominal's tail from one of its states; with ``past_end="truncate"``
+    the last windows end at the reference's last frame instead of aiming at it held still."""
+    require_data()
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts import mpc
+    from npmp_studio.facade import DEFAULT_REFERENCES
+
+    library = ClipLibrary(DEFAULT_REFERENCES)
+    reference, extras = library.load("deepmimic_zombie_walk"), library.extras("deepmimic_zombie_walk")
+    ctrl, act0 = extras["ctrl"].astype(float), extras["act0"].astype(float)
+    config = ILQRConfig(horizon=8, iterations_per_step=1)
+    windows: list[int] = []
+
+    class Spy(mpc.Tracker):
+        def optimise(self, state, controls, k0):
+            windows.append(len(controls))
+            return super().optimise(state, controls, k0)
+
+    monkeypatch.setattr(mpc, "Tracker", Spy)
+    start = mpc.run_expert(reference, ctrl, act0, config, max_steps=2)
+    assert windows == [8, 8] and start.survived_steps == 2
+    last_frame = len(reference.qpos) - 1
+    body = load_humanoid()
+    qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
+    acts = activations(body, ctrl, act0)
+    for past_end, expected in (("hold", [8, 8]), ("truncate", None)):
+        windows.clear()
+        run = mpc.run_expert(reference, ctrl, act0, config, first_step=49,
+                             first_state=np.concatenate([reference.qpos[49], qvel[49], acts[49]]),
+                             first_plan=ctrl[49:57], past_end=past_end)
+        assert run.clip_steps == 51 and len(run.controls) == run.survived_steps - 49 == 2
+        np.testing.assert_allclose(run.states[0][: body.nq], reference.qpos[49])
+        assert windows == (expected or [min(8, last_frame - t) for t in (49, 50)])
+    assert windows == [7, 6]  # the clip has 56 frames after step 0: 7 and 6 left from steps 49 and 50
+    with pytest.raises(ValueError, match="past_end"):
+        mpc.run_expert(reference, ctrl, act0, config, max_steps=1, past_end="mirror")
+
+
 def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     require_data()
     import json

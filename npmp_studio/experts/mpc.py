@@ -49,25 +49,50 @@ def run_expert(
     *,
     max_steps: int | None = None,
     progress=None,
+    first_step: int = 0,
+    first_state: np.ndarray | None = None,
+    first_plan: np.ndarray | None = None,
+    past_end: str = "hold",
 ) -> ExpertRun:
-    """MPC from the clip's first frame until the episode ends or tracking fails."""
+    """MPC from the clip's first frame until the episode ends or tracking fails.
+
+    ``first_step`` / ``first_state`` / ``first_plan`` start it later, from a given physics state
+    (``qpos, qvel, act``) and warm-start plan (re-planning the tail of an existing nominal; the
+    returned run then starts at ``first_step``). ``past_end`` says what the last planning windows
+    aim at beyond the reference's last frame: ``"hold"`` that frame (the default: the plan keeps
+    its length, and its last steps track a reference that stands still while the body moves on),
+    ``"truncate"`` nothing (the window is cut at the last frame, so no step plans toward a
+    target the clip does not have).
+    """
+    if past_end not in ("hold", "truncate"):
+        raise ValueError(f"past_end must be 'hold' or 'truncate', got {past_end!r}")
     body = load_humanoid()
     qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
     acts = activations(body, ctrl, act0)
     tracker = Tracker(body, reference.qpos, qvel, ctrl, acts, config)
     env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
-    env.reset(0)
-    env.data.act[:] = act0  # start the servos where the nominal has them
+    env.reset(first_step)
+    if first_state is None:
+        env.data.act[:] = act0  # start the servos where the nominal has them
+    else:
+        nq, nv = body.nq, body.nv
+        env.data.qpos[:], env.data.qvel[:], env.data.act[:] = first_state[:nq], first_state[nq : nq + nv], first_state[nq + nv :]
     mujoco.mj_forward(env.model, env.data)
     # The episode ends where the reference runs out of the 5 future frames the encoder sees
     # (dm_control's ``last_step``), a few frames before the clip's end.
     steps = env.last_step if max_steps is None else min(max_steps, env.last_step)
-    horizon = config.horizon
-    plan = np.array([ctrl[min(k, len(ctrl) - 1)] for k in range(horizon)])
+    last_frame = len(reference.qpos) - 1
+
+    def window(t: int) -> int:
+        return config.horizon if past_end == "hold" else max(1, min(config.horizon, last_frame - t))
+
+    plan = np.array([ctrl[min(k, len(ctrl) - 1)] for k in range(first_step, first_step + window(first_step))])
+    if first_plan is not None:
+        plan[: len(first_plan)] = first_plan[: len(plan)]
     states, controls, gains, rewards = [], [], [], []
     start = time.perf_counter()
-    survived = 0
-    for t in range(steps):
+    survived = first_step
+    for t in range(first_step, steps):
         state = np.concatenate([env.data.qpos, env.data.qvel, env.data.act])
         plan, gain, _ = tracker.optimise(state, plan, t)
         states.append(state)
@@ -82,7 +107,9 @@ def run_expert(
         survived = t + 1
         if result.done:
             break
-        plan = np.vstack([plan[1:], ctrl[min(t + horizon, len(ctrl) - 1)]])
+        length = window(t + 1)
+        extra = [ctrl[min(t + 1 + k, len(ctrl) - 1)] for k in range(len(plan) - 1, length)]
+        plan = np.vstack([plan[1:], *extra])[:length] if extra else plan[1 : 1 + length]
     states.append(np.concatenate([env.data.qpos, env.data.qvel, env.data.act]))
     return ExpertRun(
         clip=reference.name,
