@@ -330,6 +330,36 @@ def test_frozen_decoder_trains_the_encoder_alone(tmp_path, two_clip_dataset):
     assert any(not torch.equal(after.state_dict()[n], v) for n, v in start.state_dict().items() if n.startswith("encoder."))
 
 
+def test_a_wider_model_starts_from_a_narrower_ones_function(tmp_path, two_clip_dataset):
+    from npmp_studio.model.train import load_model, train
+    from npmp_studio.model.widen import can_widen, widen_npmp
+
+    wide_config = dataclasses.replace(TINY, encoder_hidden=(96, 64), decoder_hidden=(128, 200, 256))
+    assert can_widen(TINY, wide_config) and not can_widen(wide_config, TINY) and not can_widen(TINY, TINY)
+    assert not can_widen(TINY, dataclasses.replace(wide_config, decoder_hidden=(128, 200)))
+    torch.manual_seed(0)
+    narrow, wide = NPMP(TINY, 20, 30, 56), NPMP(wide_config, 20, 30, 56)
+    narrow.proprio_norm.mean.normal_()
+    proprio, reference, z = torch.randn(16, 20), torch.randn(16, 3, 30), torch.randn(16, TINY.latent_size)
+    widen_npmp(narrow, wide, noise=0.0)
+    torch.testing.assert_close(wide.decode(proprio, z), narrow.decode(proprio, z), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(wide.posterior(reference, sample=False)[0], narrow.posterior(reference, sample=False)[0], rtol=1e-5, atol=1e-5)
+    widen_npmp(narrow, wide)  # the default noise on the copies: the same function, nearly
+    assert (wide.decode(proprio, z) - narrow.decode(proprio, z)).abs().max() < 1e-2
+    copies = wide.decoder[2].weight[128:]
+    assert not any(torch.equal(row, other) for row in copies for other in wide.decoder[2].weight[:128])  # copies made distinct
+    # Through train: a wider run from a narrower model, learning rate 0, acts as that model.
+    clips = ("cmu_007_08", "deepmimic_jog")
+    base = TrainConfig(model=TINY, batch_size=4, sequence_length=10, learning_rate=1e-3, steps=3, clips=clips, mirror=False)
+    train(base, two_clip_dataset, tmp_path / "narrow", progress=False)
+    meta = train(dataclasses.replace(base, model=wide_config, learning_rate=0.0, steps=1), two_clip_dataset, tmp_path / "wide",
+                 progress=False, init_from=tmp_path / "narrow" / "model.pt")
+    assert meta["init_from"]["widened_from"]["decoder_hidden"] == [128, 128, 128]
+    start, widened = load_model(tmp_path / "narrow" / "model.pt")[0], load_model(tmp_path / "wide" / "model.pt")[0]
+    proprio = start.proprio_norm.mean + start.proprio_norm.std * torch.randn(16, start.sizes[0])
+    assert (widened.decode(proprio, z) - start.decode(proprio, z)).abs().max() < 1e-2
+
+
 def test_lfpc_weight_adds_the_lfpc_loss_to_bc(tmp_path, two_clip_dataset):
     from npmp_studio.model.train import train
 

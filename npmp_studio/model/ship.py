@@ -33,6 +33,7 @@ def write_card(path: Path, config: dict, meta: dict, evaluation: dict) -> None:
     handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     with os.fdopen(handle, "w") as f:
         json.dump(card, f, indent=1)
+    os.chmod(temp, 0o644)  # mkstemp makes it owner-only; the card is as public as the weights
     os.replace(temp, path)
 
 

@@ -23,6 +23,7 @@ from tqdm import tqdm
 from npmp_studio.model.config import ModelConfig, TrainConfig, learning_rate_at
 from npmp_studio.model.data import clip_frame_features, data_hash, dataset_clips, features_digest, load_bc, load_lfpc
 from npmp_studio.model.networks import NPMP
+from npmp_studio.model.widen import can_widen, widen_npmp
 
 
 def atomic_torch_save(obj, path: Path) -> None:
@@ -140,11 +141,17 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
         rng.bit_generator.state = json.loads(state["numpy_rng"])
     elif init_from is not None:
         start, _, start_meta = load_model(init_from)
-        if start.sizes != model.sizes or start.config != model.config:
+        widened = start.sizes == model.sizes and can_widen(start.config, model.config)
+        if not widened and (start.sizes != model.sizes or start.config != model.config):
             raise ValueError(f"{init_from}: a model of another shape ({start.config}, sizes {start.sizes}) "
-                             f"than this run's ({model.config}, sizes {model.sizes})")
-        model.load_state_dict(start.state_dict())
-        init_note = {"path": str(init_from), "steps": start_meta.get("steps"), "data_hash": start_meta.get("data_hash")}
+                             f"than this run's ({model.config}, sizes {model.sizes}), and not a narrower one of the same depths")
+        if widened:  # the wider run starts from the narrower model's function (model.widen)
+            widen_npmp(start, model, seed=config.seed)
+        else:
+            model.load_state_dict(start.state_dict())
+        init_note = {"path": str(init_from), "steps": start_meta.get("steps"), "data_hash": start_meta.get("data_hash"),
+                     **({"widened_from": {"encoder_hidden": list(start.config.encoder_hidden),
+                                          "decoder_hidden": list(start.config.decoder_hidden)}} if widened else {})}
         (run_dir / "init_from.json").write_text(json.dumps(init_note, indent=1))
     config_path.write_text(json.dumps(json.loads(config.to_json()), indent=1))
     try:
