@@ -78,6 +78,7 @@ def references(
     floating_support: float | None = None,
     retry: bool = True,
     polish: bool = True,
+    minimax_rounds: int = 0,
     first_from: Path | None = None,
     merge: bool = False,
 ) -> int:
@@ -104,6 +105,9 @@ def references(
         polish: On a clip still within twice the targets after that, optimise again from the
             kept result asking each joint to stay at 90% (then 80%) of its limit, and keep that
             if it meets both targets (``--no-polish``: off).
+        minimax_rounds: After the polish, on a clip still within twice the targets: this many
+            rounds of a polish aimed at the worst frame (each raises the weight of the frames
+            and joints still over 110% of their limit tenfold); 0: off.
         first_from: A references library an earlier run wrote (e.g. assets/references.h5):
             each clip's first try is its stored reference, measured again, and only the clips
             that miss the targets are optimised again; the others stay exactly as stored, so
@@ -119,13 +123,16 @@ def references(
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
         return 2
+    if minimax_rounds < 0:
+        print(f"npmp-studio references: --minimax-rounds must be 0 or more, got {minimax_rounds}", file=sys.stderr)
+        return 2
     if floating_support is not None and not (0.0 < floating_support < 1.0):
         print(f"npmp-studio references: --floating-support must be a height in metres in (0, 1), got {floating_support}",
               file=sys.stderr)
         return 2
     try:
         config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
-                                 polish_optimise=POLISH_OPTIMISE if polish else (),
+                                 polish_optimise=POLISH_OPTIMISE if polish else (), minimax_rounds=minimax_rounds,
                                  contacts=ContactConfig(floating_support_m=floating_support))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)

@@ -140,6 +140,34 @@ def test_the_contact_fit_keeps_joints_inside_their_limits_when_some_forces_can()
     assert np.linalg.norm((needed - basis @ weights)[:6]) < ROOT_UNIT_N
 
 
+def test_torque_weights_lower_the_frames_they_weigh_up():
+    """An elbow that snaps in one frame needs 1.3x its actuator's torque there. A fit held close
+    to its keypoints and posture leaves it so; the same fit with that frame's torque rows (and
+    root rows) weighed up 30x brings it to the limit, spreading the motion over its neighbours:
+    what each round of the minimax polish does to the frames the measurement finds over."""
+    from npmp_studio.references.optimise import OptimiseConfig, optimise
+    from npmp_studio.references.repair import repair
+
+    body = load_humanoid()
+    qpos = _standing(16)
+    elbow = body.joint_index("rradiusrx")
+    qpos[8:, body.joint_qpos_adr[elbow]] += 0.8
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    assert inverse_dynamics(body, qpos, DT, labels).torque_ratio[7, elbow] > 1.2
+    _, targets = repair(body, qpos, labels, DT)
+    stiff = OptimiseConfig(iterations=20, keypoint_m=0.0005, posture_rad=0.005)
+    plain, _ = optimise(body, qpos, DT, labels, targets, stiff)
+    plain_ratio = inverse_dynamics(body, plain, DT, labels).torque_ratio
+    weights = np.ones((len(qpos), body.num_joints))
+    weights[plain_ratio > 1.0] = 30.0
+    weighted, _ = optimise(body, qpos, DT, labels, targets, stiff, torque_weights=weights)
+    weighted_ratio = inverse_dynamics(body, weighted, DT, labels).torque_ratio
+    assert plain_ratio[7, elbow] > 1.2 and weighted_ratio[7, elbow] < 1.05
+    assert weighted_ratio[1:-1].max() < 1.1
+    with pytest.raises(ValueError, match="torque_weights"):
+        optimise(body, qpos, DT, labels, targets, stiff, torque_weights=weights[:-1])
+
+
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
     from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import POLISH_MAX_MISS, ReferenceConfig, build_references, target_miss

@@ -79,6 +79,7 @@ class _Problem:
     sole_targets: list  # per frame [(ContactPoint, xyz)]
     stance_points: list  # per frame [ContactPoint] that may carry force
     config: OptimiseConfig
+    torque_weights: np.ndarray | None = None  # (T, joints) multipliers of the torque rows; None: all 1
 
     def __post_init__(self):
         self.model = _dynamics_model(self.body)
@@ -161,6 +162,10 @@ class _Problem:
                 # Root wrench rows.
                 supplied = basis @ lam
                 root_n = config.root_n if self.stance_points[t] or config.flight_root_n is None else config.flight_root_n
+                if self.torque_weights is not None:
+                    # A joint over its limit at t is the root wrench and the joints together: the
+                    # measurement's contact forces trade one for the other, so both rows weigh more.
+                    root_n = root_n / float(self.torque_weights[t].max())
                 root = (needed[:6] - supplied[:6]) / root_n
                 residual.append(root)
                 add_block(6,
@@ -174,6 +179,8 @@ class _Problem:
                 if active.size:
                     sign = np.sign(torque[active])[:, None]
                     scale = 1.0 / (config.torque_excess * self.limits[active])[:, None]
+                    if self.torque_weights is not None:
+                        scale = scale * self.torque_weights[t, active][:, None]
                     residual.append(excess[active] * scale[:, 0])
                     add_block(active.size,
                               [(f, sign * scale * m[6:][active]) for f, m in by_frame.items()] if with_jacobian else [],
@@ -247,15 +254,20 @@ def optimise(
     config: OptimiseConfig = OptimiseConfig(),
     *,
     keypoints: np.ndarray | None = None,
+    torque_weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     """Optimised ``qpos (T, nq)`` and the total cost per iteration. ``keypoints (T, 18, 3)``
-    are what the body's keypoints should stay near (default: the input's own)."""
+    are what the body's keypoints should stay near (default: the input's own).
+    ``torque_weights (T, joints)`` multiply the torque-limit residuals frame by frame and joint
+    by joint (the minimax polish raises them where a joint stays over its limit)."""
     from npmp_studio.references.repair import keypoint_targets
 
     keypoints = keypoint_targets(body, qpos, keypoints)
     # Force only where a sole point is held on the floor: the points the repair put there.
     stance_points = [[point for point, _ in sole_targets[t]] for t in range(len(qpos))]
-    problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config)
+    if torque_weights is not None and torque_weights.shape != (len(qpos), body.num_joints):
+        raise ValueError(f"torque_weights must be (frames, joints) = ({len(qpos)}, {body.num_joints}), got {torque_weights.shape}")
+    problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config, torque_weights)
     current = qpos.copy()
     forces = _initial_forces(problem, current)
     residual, jac = problem.evaluate(current, forces, True)

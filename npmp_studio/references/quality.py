@@ -87,6 +87,11 @@ def quality_markdown(reports: dict[str, dict]) -> str:
             kept = [name for name in polished if reports[name].get("polish_try")]
             summary.append(f"- Polished (a near miss after the retries, optimised again from its result): {len(polished)} "
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
+        minimaxed = [name for name in retried if any("minimax_round" in t for t in reports[name]["optimiser_tries"])]
+        if minimaxed:
+            kept = [f"{name} (round {reports[name]['minimax_round']})" for name in minimaxed if reports[name].get("minimax_round")]
+            summary.append(f"- Minimax polish (the frames still over the limit weighed up round by round): {len(minimaxed)} "
+                           f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
     grounded = sorted(f"{name} ({r['floating_support_m']:g} m)" for name, r in reports.items() if "floating_support_m" in r)
@@ -109,7 +114,8 @@ def _iterations_text(report: dict) -> str:
     """The kept optimisation's iterations, and which retry or polish it was if not the first."""
     kept, polish = report.get("optimiser_try", 0), report.get("polish_try")
     text = f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
-    return text + (f" (polish {polish})" if polish else "")
+    minimax = report.get("minimax_round")
+    return text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
 
 
 def _error_text(report: dict) -> str:

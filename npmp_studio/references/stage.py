@@ -71,6 +71,13 @@ POLISH_MAX_MISS = 2.0
 <= 240% of its limit): the others are far from feasible (hanging, uneven ground, acrobatics),
 and a local fit from their result does not reach the targets."""
 
+MINIMAX_SETTINGS = OptimiseConfig(flight_root_n=2.0, max_damping=1e10, torque_limit_fraction=0.9)
+MINIMAX_OVER = 1.1
+"""The minimax polish weighs up the frames and joints the measurement finds above this ratio
+of the actuator's limit (a margin under the 1.2 target)."""
+MINIMAX_GROWTH = 10.0
+"""...by this factor each round, so a joint that stays over its limit weighs ever more."""
+
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
 the mocap is rejected, and the repaired one kept."""
@@ -88,6 +95,10 @@ class ReferenceConfig:
     """Optimiser settings tried in turn, from the kept result, while a clip within
     ``POLISH_MAX_MISS`` of the targets still misses them after the retries; the first that
     meets both is kept (``()``: no polish)."""
+    minimax_rounds: int = 0
+    """After the polish, on a clip within ``POLISH_MAX_MISS`` that still misses: rounds of the
+    minimax polish (``_polish_minimax``), each weighing up the frames and joints the target
+    still finds over the limit (0: off, what the shipped library was built with)."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -106,6 +117,10 @@ class ReferenceConfig:
             del settings["time_scales"]
         if not settings["retry_optimise"]:
             del settings["retry_optimise"]
+        if not settings["minimax_rounds"]:
+            del settings["minimax_rounds"]  # off: what the stage did before it existed
+        else:
+            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH]
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -220,6 +235,14 @@ def _best_at_speed(
             if target_miss(result.report) <= 1.0:
                 best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
                                                            "polish_try": index + 1})
+        if target_miss(best.report) > 1.0 and config.minimax_rounds > 0:
+            for round_index, result in enumerate(_polish_minimax(body, clip, kept, config), start=1):
+                tries.append({"minimax_round": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                              "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
+                if target_miss(result.report) <= 1.0:
+                    best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
+                                                               "minimax_round": round_index})
+                    break
     if len(tries) > 1:
         best.report["optimiser_tries"] = tries
     return best
@@ -236,6 +259,36 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
     if config.repair.ballistic:
         polished = make_ballistic(body, polished, labels, clip.dt_s)
     return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
+
+
+def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config: ReferenceConfig):
+    """Yield the result of each round of a polish aimed at the worst frame, not the average.
+
+    The target counts the largest torque ratio over all frames and joints, while a fit of the
+    sum of squared excesses lowers the excess on average and may move it to another frame
+    (docs/RESULTS.md, "Polishing the near misses"). Each round multiplies by
+    ``MINIMAX_GROWTH`` the weights of the frames and joints that the measurement finds above
+    ``MINIMAX_OVER`` (with the root wrench rows of those frames: the measurement's contact forces
+    trade the two), and fits again from the last round's result; a frame that ever went over
+    keeps its weight, so the excess cannot move back to it (iteratively reweighted least squares
+    towards the minimax)."""
+    labels = kept.contacts
+    mocap = clip.mocap_keypoints_m
+    _, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
+    current = kept.qpos
+    weights = np.ones((len(current), body.num_joints))
+    for _ in range(config.minimax_rounds):
+        ratio = inverse_dynamics(body, current, clip.dt_s, labels).torque_ratio
+        over = ratio > MINIMAX_OVER
+        over[[0, -1]] = False  # the edge frames have no acceleration of their own; not measured
+        if not over.any():
+            return
+        weights[over] *= MINIMAX_GROWTH
+        current, costs = optimise(body, current, clip.dt_s, labels, targets, MINIMAX_SETTINGS, keypoints=mocap,
+                                  torque_weights=weights)
+        if config.repair.ballistic:
+            current = make_ballistic(body, current, labels, clip.dt_s)
+        yield _finish(body, clip, labels, current, kept.report["after_repair"], costs, rejected=False)
 
 
 def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: ReferenceConfig) -> ClipResult:
@@ -327,7 +380,7 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
     stored, extras, notes = _stored_reference(path, name, clip)
     labels = extras["contacts"].astype(bool)
     report = {k: v for k, v in notes.items()
-              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try")}
+              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try", "minimax_round")}
     clipped = notes["after"].get("feedforward_clipped_share")
     report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
     report["first_try_from"] = path.name
