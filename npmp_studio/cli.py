@@ -364,7 +364,8 @@ def train(
             fall (default: the config's; 0: every step).
         library: References library of the training clips (read with --encoder-input clip).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
-            training it with DAgger data); --steps then counts the new run's steps.
+            training it with DAgger data); --steps then counts the new run's steps. A --config
+            with wider hidden layers (same depths) starts from this model's function, widened.
     """
     import dataclasses
 
