@@ -192,12 +192,16 @@ class _Problem:
                     mujoco.mj_jacBody(self.model, data, self.jacp, None, int(body_id))
                     kin_jac.append(self.jacp / config.keypoint_m)
                 kin_res.append((data.xpos[body_id] - target) / config.keypoint_m)
+            # A weighed-up frame holds its sole points on the floor as hard: the measurement lets
+            # only points within 3 cm of it push, so a held point that drifts up there carries
+            # force in the fit and none in the measurement.
+            contact_m = config.contact_m if self.torque_weights is None else config.contact_m / float(self.torque_weights[t].max())
             for point, target in self.sole_targets[t]:
                 bottom = point_bottom(self.model, data, point)
                 if with_jacobian:
                     mujoco.mj_jac(self.model, data, self.jacp, None, bottom, int(self.model.geom_bodyid[point.geom]))
-                    kin_jac.append(self.jacp / config.contact_m)
-                kin_res.append((bottom - target) / config.contact_m)
+                    kin_jac.append(self.jacp / contact_m)
+                kin_res.append((bottom - target) / contact_m)
             kin = np.concatenate(kin_res)
             residual.append(kin)
             add_block(kin.size, [(t, np.concatenate(kin_jac))] if with_jacobian else [])

@@ -120,7 +120,7 @@ class ReferenceConfig:
         if not settings["minimax_rounds"]:
             del settings["minimax_rounds"]  # off: what the stage did before it existed
         else:
-            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH]
+            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed"]
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -268,8 +268,8 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
     sum of squared excesses lowers the excess on average and may move it to another frame
     (docs/RESULTS.md, "Polishing the near misses"). Each round multiplies by
     ``MINIMAX_GROWTH`` the weights of the frames and joints that the measurement finds above
-    ``MINIMAX_OVER`` (with the root wrench rows of those frames: the measurement's contact forces
-    trade the two), and fits again from the last round's result; a frame that ever went over
+    ``MINIMAX_OVER`` (with the root wrench and sole-point rows of those frames: the measurement's
+    contact forces trade root and joints, and only points on the floor push), and fits again from the last round's result; a frame that ever went over
     keeps its weight, so the excess cannot move back to it (iteratively reweighted least squares
     towards the minimax)."""
     labels = kept.contacts
