@@ -189,7 +189,10 @@ def test_a_click_on_the_latent_map_jumps_playback_to_that_clip_and_step(tab):
     page.mouse.click(x, y)
     wait_for(lambda: view.last_pick is not None, "the click on the map")
     pick = view.last_pick
-    assert pick.clip == WALK and abs(pick.step - step) <= 1, (pick, step)
+    # The step clicked, or one of the walk's that lies under the cursor with it (a periodic
+    # walk's latent track may pass the same place twice).
+    under_cursor = np.linalg.norm(screens[WALK][pick.step] - np.array([x, y])) <= 4.0
+    assert pick.clip == WALK and (abs(pick.step - step) <= 1 or under_cursor), (pick, step)
     wait_for(lambda: session.rollout.name == WALK, "the jump to the walk", 60.0)
     assert session.rollout.source == ONE_SHOT and session.playback.playing
     frame = session.frame_index
