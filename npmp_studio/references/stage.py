@@ -120,7 +120,7 @@ class ReferenceConfig:
         if not settings["minimax_rounds"]:
             del settings["minimax_rounds"]  # off: what the stage did before it existed
         else:
-            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed"]
+            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -269,26 +269,33 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
     (docs/RESULTS.md, "Polishing the near misses"). Each round multiplies by
     ``MINIMAX_GROWTH`` the weights of the frames and joints that the measurement finds above
     ``MINIMAX_OVER`` (with the root wrench and sole-point rows of those frames: the measurement's
-    contact forces trade root and joints, and only points on the floor push), and fits again from the last round's result; a frame that ever went over
-    keeps its weight, so the excess cannot move back to it (iteratively reweighted least squares
+    contact forces trade root and joints, and only points on the floor push), and fits again
+    from the best round's result so far (a worse round is not built on); a frame that ever went
+    over keeps its weight, so the excess cannot move back to it (iteratively reweighted least squares
     towards the minimax)."""
     labels = kept.contacts
     mocap = clip.mocap_keypoints_m
     _, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
-    current = kept.qpos
-    weights = np.ones((len(current), body.num_joints))
+    latest = best = kept.qpos
+    best_miss = target_miss(kept.report)
+    weights = np.ones((len(best), body.num_joints))
     for _ in range(config.minimax_rounds):
-        ratio = inverse_dynamics(body, current, clip.dt_s, labels).torque_ratio
+        ratio = inverse_dynamics(body, latest, clip.dt_s, labels).torque_ratio
         over = ratio > MINIMAX_OVER
         over[[0, -1]] = False  # the edge frames have no acceleration of their own; not measured
         if not over.any():
             return
         weights[over] *= MINIMAX_GROWTH
-        current, costs = optimise(body, current, clip.dt_s, labels, targets, MINIMAX_SETTINGS, keypoints=mocap,
-                                  torque_weights=weights)
+        # From the best round so far: a round that missed by more is not built on, but the
+        # frames it put over the limit keep their weight.
+        latest, costs = optimise(body, best, clip.dt_s, labels, targets, MINIMAX_SETTINGS, keypoints=mocap,
+                                 torque_weights=weights)
         if config.repair.ballistic:
-            current = make_ballistic(body, current, labels, clip.dt_s)
-        yield _finish(body, clip, labels, current, kept.report["after_repair"], costs, rejected=False)
+            latest = make_ballistic(body, latest, labels, clip.dt_s)
+        result = _finish(body, clip, labels, latest, kept.report["after_repair"], costs, rejected=False)
+        if target_miss(result.report) < best_miss:
+            best, best_miss = latest, target_miss(result.report)
+        yield result
 
 
 def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: ReferenceConfig) -> ClipResult:
