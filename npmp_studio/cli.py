@@ -265,6 +265,7 @@ def dagger(
     workers: int = 1,
     nominals: Path | None = DEFAULT_EXPERT_NOMINALS,
     experts_summary: Path = DEFAULT_EXPERTS_SUMMARY,
+    aggregate: bool = False,
 ) -> int:
     """DAgger data: MODEL's own one-shot runs on each clip, every visited state labelled by the
     clip's expert (its feedback law), written to DATASET/dagger/<clip>.h5 for ``train --dagger``.
@@ -283,6 +284,8 @@ def dagger(
         workers: Worker processes (one clip each at a time).
         nominals: Shipped expert nominals for clips without a run in EXPERTS_DIR (``None``: none).
         experts_summary: The shipped experts' records for those clips.
+        aggregate: Add the new rows to the earlier iterations' in DATASET/dagger (DAgger's
+            aggregated data) instead of replacing them.
     """
     from npmp_studio.model.dagger import DaggerConfig, build_dagger
 
@@ -295,7 +298,8 @@ def dagger(
             raise FileNotFoundError(f"{model}: no such model")
         done = build_dagger(model, library, experts_dir, dataset, names=list(clip) or None,
                             config=DaggerConfig(rollouts=rollouts, noise_std=noise, expert_mix=expert_mix, seed=seed),
-                            nominal_dir=nominals, experts_summary=experts_summary, workers=workers)
+                            nominal_dir=nominals, experts_summary=experts_summary, workers=workers,
+                            aggregate=aggregate)
     except (ValueError, FileNotFoundError) as error:
         print(f"npmp-studio dagger: {error}", file=sys.stderr)
         return 2

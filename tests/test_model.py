@@ -271,6 +271,26 @@ def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_d
     with pytest.raises(ValueError, match="another shape"):
         train(dataclasses.replace(zero, model=dataclasses.replace(TINY, latent_size=TINY.latent_size + 1)), dataset,
               tmp_path / "other", progress=False, init_from=tmp_path / "run" / "model.pt")
+    # A second iteration from the trained model, aggregated: the first model's rows kept as they
+    # were, the new model's episodes after them; run again, the file is current and kept.
+    import h5py
+
+    path = dataset / "dagger" / "cmu_007_08.h5"
+    with h5py.File(path, "r") as f:
+        earlier = {k: f[k][:] for k in ("proprio", "mean_action", "episode_start", "episode_length")}
+    second = tmp_path / "run" / "model.pt"
+    build_dagger(second, DEFAULT_REFERENCES, experts, dataset, config=DaggerConfig(rollouts=2, seed=1), progress=False, aggregate=True)
+    with h5py.File(path, "r") as f:
+        rows, starts, lengths = len(earlier["proprio"]), f["episode_start"][:], f["episode_length"][:]
+        assert len(starts) == len(earlier["episode_start"]) + 2 and starts[len(earlier["episode_start"])] == rows
+        assert np.all(np.diff(starts) == lengths[:-1]) and starts[-1] + lengths[-1] == len(f["proprio"]) > rows
+        np.testing.assert_array_equal(f["proprio"][:rows], earlier["proprio"])
+        np.testing.assert_array_equal(f["mean_action"][:rows], earlier["mean_action"])
+        assert json.loads(f.attrs["dagger_of"]) == [str(DEFAULT_MODEL), str(second)]
+    stamp = path.stat().st_mtime_ns
+    build_dagger(second, DEFAULT_REFERENCES, experts, dataset, config=DaggerConfig(rollouts=2, seed=1), progress=False, aggregate=True)
+    assert path.stat().st_mtime_ns == stamp
+    assert len(load_bc(dataset, clips, 10, dagger=True).proprio) > len(both.proprio)
 
 
 def test_clip_encoder_input_feeds_the_encoder_what_one_shot_imitation_feeds_it(tmp_path, two_clip_dataset):

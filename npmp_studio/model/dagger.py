@@ -80,27 +80,62 @@ def _dagger_job(job) -> None:
     from npmp_studio.datasets.stage import FORMAT_BC, _current, _resolve_expert, _write_h5
     from npmp_studio.model.train import load_model
 
-    model_path, library_path, experts_dir, nominal_dir, path, name, record, config, settings = job
+    model_path, library_path, experts_dir, nominal_dir, path, name, record, config, settings, aggregate = job
     expert, key = _resolve_expert(Path(experts_dir), None if nominal_dir is None else Path(nominal_dir), name, record)
     if _current(Path(path), key, settings):
         return
+    earlier = _earlier_rows(Path(path), key) if aggregate else None
     torch.set_num_threads(1)  # one worker a core
     model, _, _ = load_model(model_path)
     reference = ClipLibrary(library_path).load(name)
     rollouts = dagger_rollouts(model, reference, expert, config)
     arrays = {k: getattr(rollouts, k) for k in rollouts.__dataclass_fields__}
     arrays["reference"] = arrays["reference"].astype(np.float16)
+    dagger_of = [str(model_path)]
+    if earlier is not None:
+        earlier_arrays, earlier_models = earlier
+        arrays = _concatenate(earlier_arrays, arrays)
+        dagger_of = earlier_models + dagger_of
     attrs = {"clip": name, "split": reference.info.split, "category": reference.info.category, "expert_key": key,
              "expert_record": json.dumps(expert.record), "dt_s": reference.dt_s, "format": FORMAT_BC,
-             "config": settings, "dagger_of": str(model_path)}
+             "config": settings, "dagger_of": json.dumps(dagger_of)}
     _write_h5(Path(path), attrs, arrays)
+
+
+def _earlier_rows(path: Path, expert_key: str) -> tuple[dict[str, np.ndarray], list[str]] | None:
+    """The rows an earlier iteration wrote to ``path`` and the models they came from, if they
+    were labelled by the same expert (labels of another expert are not kept)."""
+    import h5py
+
+    if not path.is_file():
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("expert_key") != expert_key:
+                return None
+            arrays = {k: f[k][:] for k in Rollouts.__dataclass_fields__}
+            models = f.attrs.get("dagger_of", "")
+    except (OSError, KeyError) as error:
+        raise ValueError(f"{path}: earlier DAgger rows unreadable ({error}); delete the file or run without --aggregate") from error
+    models = json.loads(models) if models.startswith("[") else [models]  # files of before aggregation: one model's path
+    return arrays, models
+
+
+def _concatenate(first: dict[str, np.ndarray], second: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Two files' rows as one: the second's episodes after the first's."""
+    joined = {k: np.concatenate([first[k], second[k]]) for k in first}
+    joined["episode_start"] = np.concatenate([first["episode_start"], second["episode_start"] + len(first["proprio"])])
+    return joined
 
 
 def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,
                  names: list[str] | None = None, config: DaggerConfig = DaggerConfig(), progress: bool = True,
-                 nominal_dir: str | Path | None = None, experts_summary: str | Path | None = None, workers: int = 1) -> list[str]:
+                 nominal_dir: str | Path | None = None, experts_summary: str | Path | None = None, workers: int = 1,
+                 aggregate: bool = False) -> list[str]:
     """``dagger/<clip>.h5`` for every clip with BC data in ``dataset_dir`` (or ``names``);
-    a file of the same model, expert and settings is kept. Returns the clips written or kept.
+    a file of the same model, expert and settings is kept. ``aggregate``: the new rows are added
+    to those of earlier iterations (DAgger's aggregated data set; the same expert's labels only)
+    instead of replacing them. Returns the clips written or kept.
     Experts as the datasets stage finds them (``nominal_dir``: the shipped nominals for clips
     without a run in ``experts_dir``)."""
     from npmp_studio.datasets.stage import _file_digest, shipped_records
@@ -115,6 +150,6 @@ def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: 
     settings = json.dumps({**asdict(config), "model": model_id}, sort_keys=True)
     records = shipped_records(experts_summary)
     jobs = [(str(model_path), str(library_path), str(experts_dir), None if nominal_dir is None else str(nominal_dir),
-             str(out / f"{name}.h5"), name, records.get(name), config, settings) for name in names]
+             str(out / f"{name}.h5"), name, records.get(name), config, settings, aggregate) for name in names]
     run_jobs(_dagger_job, jobs, workers=workers, desc="dagger", unit="clip", progress=progress)
     return names
