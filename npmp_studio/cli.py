@@ -435,10 +435,7 @@ def evaluate(
         json_out: Write {"clips": [...], "summary": {...}} here (atomically).
         clip: Only these clips.
     """
-    import json
-    import os
-    import tempfile
-
+    from npmp_studio.atomic import write_json
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.model.imitation import evaluate_library
     from npmp_studio.model.train import load_model
@@ -458,24 +455,14 @@ def evaluate(
     for split, numbers in result["summary"].items():
         print(f"{split}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in numbers.items()))
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        handle, temp = tempfile.mkstemp(dir=json_out.parent, suffix=".tmp")
-        with os.fdopen(handle, "w") as f:
-            json.dump(result, f, indent=1)
-        os.replace(temp, json_out)
+        write_json(json_out, result)
     return 0
 
 
 def _write_json(path: Path, payload) -> None:
-    import json
-    import os
-    import tempfile
+    from npmp_studio.atomic import write_json
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(payload, f, indent=1)
-    os.replace(temp, path)
+    write_json(path, payload)
 
 
 def _session(model: Path, library: Path):

@@ -4,13 +4,13 @@ library, saved beside the model so every view shares it."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from sklearn.decomposition import PCA
+
+from npmp_studio.atomic import write_json
 
 
 @dataclass(frozen=True)
@@ -32,10 +32,7 @@ class LatentProjection:
         payload = {"mean": self.mean.tolist(), "components": self.components.tolist(),
                    "explained_variance_ratio": self.explained_variance_ratio.tolist(), "clips": list(self.clips),
                    "model_id": self.model_id}
-        handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(handle, "w") as f:
-            json.dump(payload, f)
-        os.replace(temp, path)
+        write_json(path, payload, indent=None)
 
     @staticmethod
     def load(path: str | Path) -> "LatentProjection":

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.atomic import write_json
+
 
 def main(argv: list[str] | None = None) -> int:
     import torch
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             atomic_savez(args.latents_dir / f"{clip}.npz", clip=clip, latents=result["latents"], initial_latents=result["initial_latents"])
         print(f"optimise {clip}: {result['before']['relative_return']} -> {result['after']['relative_return']} ({result['seconds']} s)", flush=True)
         if args.out is not None:  # after each clip: a long run's finished clips survive a kill
-            _write_json(args.out, {"optimised": optimised, "splices": []})
+            write_json(args.out, {"optimised": optimised, "splices": []})
     trained = set(session.meta["clips"])
     by_category: dict[str, list[str]] = {}
     for info in session.library.infos():
@@ -119,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     if optimised:
         print("\n" + optimisation_table(optimised))
     if args.out is not None:
-        _write_json(args.out, {"optimised": optimised, "splices": splices})
+        write_json(args.out, {"optimised": optimised, "splices": splices})
     return 0
 
 
@@ -138,12 +140,6 @@ def optimisation_table(optimised: list[dict]) -> str:
                  f"{statistics.median(o['after']['normalized_length'] for o in optimised):.2f}; "
                  f"median time {statistics.median(o['seconds'] for o in optimised):.1f} s")
     return "\n".join(lines)
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(json.dumps(payload, indent=1))
-    temporary.replace(path)
 
 
 if __name__ == "__main__":

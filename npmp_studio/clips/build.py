@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
+from npmp_studio.atomic import write_json
 from npmp_studio.clips.catalog import assign_splits, cut_snippets, mirrored_copy
 from npmp_studio.clips.importers import ImportOptions, import_file
 from npmp_studio.clips.library import ClipLibrary, write_library
@@ -90,12 +88,7 @@ def import_into_library(
 
 
 def write_json_atomic(path: str | Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    with os.fdopen(handle, "w") as f:
-        json.dump(payload, f, indent=1)
-    os.replace(temp_name, path)
+    write_json(path, payload)
 
 
 def shared_data_files(data_dir: str | Path) -> list[Path]:

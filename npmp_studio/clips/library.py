@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
-import tempfile
 import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -26,6 +24,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from npmp_studio.atomic import atomic_path
 from npmp_studio.clips.features import FEATURE_FIELDS, compute_features
 from npmp_studio.clips.trajectory import ClipInfo, ReferenceTrajectory, RetargetReport
 from npmp_studio.errors import LibraryError
@@ -221,29 +220,21 @@ def write_library(
     names = [clip.name for clip in clips]
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate clip names in one write: {sorted({n for n in names if names.count(n) > 1})}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        with h5py.File(temp_name, "w") as out:
-            if append and path.exists():
-                try:
-                    with h5py.File(path, "r") as old:
-                        for name in old.keys():
-                            if name not in names:
-                                old.copy(old[name], out, name=name)
-                except OSError as error:
-                    raise LibraryError(f"{path}: existing library is not readable HDF5 ({error})") from None
-            for clip in clips:
-                group = out.create_group(clip.name)
-                _write_clip(group, clip, body)
-                arrays = dict((extras or {}).get(clip.name, {}))
-                if clip.mocap_keypoints_m is not None:
-                    arrays.setdefault("mocap_keypoints", clip.mocap_keypoints_m.astype(np.float32))
-                for key, values in arrays.items():
-                    group.create_dataset(f"{EXTRAS_GROUP}/{key}", data=values, compression="gzip", shuffle=True)
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temp_name, h5py.File(temp_name, "w") as out:
+        if append and path.exists():
+            try:
+                with h5py.File(path, "r") as old:
+                    for name in old.keys():
+                        if name not in names:
+                            old.copy(old[name], out, name=name)
+            except OSError as error:
+                raise LibraryError(f"{path}: existing library is not readable HDF5 ({error})") from None
+        for clip in clips:
+            group = out.create_group(clip.name)
+            _write_clip(group, clip, body)
+            arrays = dict((extras or {}).get(clip.name, {}))
+            if clip.mocap_keypoints_m is not None:
+                arrays.setdefault("mocap_keypoints", clip.mocap_keypoints_m.astype(np.float32))
+            for key, values in arrays.items():
+                group.create_dataset(f"{EXTRAS_GROUP}/{key}", data=values, compression="gzip", shuffle=True)
     return names

@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from npmp_studio.atomic import atomic_path
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.datasets.bc import RolloutConfig, roll_out
 from npmp_studio.datasets.lfpc import LFPCConfig, lfpc_data
@@ -65,20 +64,12 @@ def _resolve_expert(experts_dir: Path, nominal_dir: Path | None, name: str, reco
 
 
 def _write_h5(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        with h5py.File(temp, "w") as f:
-            for key, value in attrs.items():
-                f.attrs[key] = value
-            for key, value in arrays.items():
-                chunks = (min(len(value), 1024),) + value.shape[1:] if value.ndim > 1 and value.shape[0] > 1 else None
-                f.create_dataset(key, data=value, chunks=chunks, compression="gzip" if value.size > 1024 else None, compression_opts=1 if value.size > 1024 else None)
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temp, h5py.File(temp, "w") as f:
+        for key, value in attrs.items():
+            f.attrs[key] = value
+        for key, value in arrays.items():
+            chunks = (min(len(value), 1024),) + value.shape[1:] if value.ndim > 1 and value.shape[0] > 1 else None
+            f.create_dataset(key, data=value, chunks=chunks, compression="gzip" if value.size > 1024 else None, compression_opts=1 if value.size > 1024 else None)
 
 
 def _read_h5(path: Path) -> dict[str, np.ndarray]:

@@ -17,6 +17,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from npmp_studio.atomic import atomic_path
+
 
 def subset_file(source: Path, target: Path, rollouts: int) -> int:
     """Write ``rollouts`` of ``source``'s episodes to ``target``; returns the steps kept."""
@@ -33,8 +35,7 @@ def subset_file(source: Path, target: Path, rollouts: int) -> int:
         keep = np.r_[0:from_start, first_random:first_random + from_random]
         starts, lengths = f["episode_start"][:], f["episode_length"][:]
         rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in keep])
-        tmp = target.with_name(target.name + ".tmp")
-        with h5py.File(tmp, "w") as g:
+        with atomic_path(target) as tmp, h5py.File(tmp, "w") as g:
             for key, data in f.items():
                 if key.startswith("episode_"):
                     values = data[:][keep]
@@ -47,7 +48,6 @@ def subset_file(source: Path, target: Path, rollouts: int) -> int:
             for key, value in f.attrs.items():
                 g.attrs[key] = value
             g.attrs["config"] = json.dumps({**config, "rollouts": rollouts, "subset_of": total})
-        tmp.replace(target)
     return len(rows)
 
 

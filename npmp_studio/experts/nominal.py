@@ -22,12 +22,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.atomic import save_npz
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.stage import Expert, load_expert
 from npmp_studio.humanoid import load_humanoid
@@ -115,10 +114,6 @@ def _cached_gains(cache: Path, digest: str, steps: int) -> np.ndarray | None:
 def _store_gains(cache: Path, digest: str, gains: np.ndarray) -> None:
     """Atomically (a temporary file renamed); a cache that cannot be written is skipped."""
     try:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=cache.parent, suffix=".npz")
-        with os.fdopen(handle, "wb") as stream:
-            np.savez(stream, gains=gains, nominal_sha1=np.array(digest))
-        os.replace(temporary, cache)
+        save_npz(cache, gains=gains, nominal_sha1=np.array(digest))
     except OSError:
         pass

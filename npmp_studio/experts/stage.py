@@ -25,13 +25,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.atomic import save_npz, write_json
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.experts.feedback import FeedbackConfig, FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
 from npmp_studio.experts.ilqr import ILQRConfig
@@ -95,12 +94,7 @@ class ExpertConfig:
 
 
 def atomic_savez(path: Path, **arrays) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    with open(temp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-    os.replace(temp, path)
+    save_npz(path, compressed=True, **arrays)
 
 
 def mpc_for_clip(library_path: str | Path, name: str, config: ExpertConfig) -> dict:
@@ -251,11 +245,7 @@ def _selection_job(job) -> str:
 
 
 def _atomic_json(path: Path, value) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(value, f, indent=1)
-    os.replace(temp, path)
+    write_json(path, value)
 
 
 def build_experts(

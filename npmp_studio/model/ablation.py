@@ -15,11 +15,11 @@ import argparse
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.atomic import write_json
 from npmp_studio.model.config import CPU_PRESET, TrainConfig
 
 VARIANTS: dict[str, dict] = {
@@ -94,10 +94,7 @@ def report(root: Path, names: list[str], figure: Path) -> list[dict]:
         if base_records is not None and name != "base":
             row["against_base"] = paired_with_base(records, base_records, meta["clips"])
         rows.append(row)
-    handle, temp = tempfile.mkstemp(dir=root, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(rows, f, indent=1)
-    os.replace(temp, root / "ablation.json")
+    write_json(root / "ablation.json", rows)
     series = {"trained-on clips": [r["trained_on"]["median_normalized_return"] for r in rows],
               "held out": [r["held_out"]["median_normalized_return"] for r in rows]}
     figure.write_text(grouped_bars_svg([r["variant"] for r in rows], series, "One-shot imitation: median normalised return", y_max=1.0))

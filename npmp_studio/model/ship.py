@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
+
+from npmp_studio.atomic import atomic_path, write_json
 
 
 def write_card(path: Path, config: dict, meta: dict, evaluation: dict) -> None:
@@ -30,11 +30,7 @@ def write_card(path: Path, config: dict, meta: dict, evaluation: dict) -> None:
         "seed": meta["seed"],
         "evaluation": evaluation,
     }
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(handle, "w") as f:
-        json.dump(card, f, indent=1)
-    os.chmod(temp, 0o644)  # mkstemp makes it owner-only; the card is as public as the weights
-    os.replace(temp, path)
+    write_json(path, card)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,16 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     models = REPO_ROOT / "models"
     models.mkdir(exist_ok=True)
     target = models / f"{args.name}.pt"
-    handle, temp = tempfile.mkstemp(dir=models, prefix=target.name, suffix=".tmp")
-    os.close(handle)
-    shutil.copyfile(source, temp)
-    os.chmod(temp, 0o644)
-    os.replace(temp, target)
+    with atomic_path(target) as temp:
+        shutil.copyfile(source, temp)
     write_card(models / f"{args.name}.json", json.loads(config.to_json()), meta, evaluation)
     session = LatentSession(target, DEFAULT_REFERENCES, DEFAULT_EXPERTS_SUMMARY)
     projection = fit_projection({n: session.latents(n) for n in session.clip_names()}, model_id=session.model_id)
     projection.save(projection_path(target))
-    os.chmod(projection_path(target), 0o644)
     print(f"shipped {target} ({target.stat().st_size / 1e6:.1f} MB); PCA explained variance {projection.explained_variance_ratio.round(3).tolist()}")
     return 0
 

@@ -12,7 +12,6 @@ import hashlib
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from npmp_studio.atomic import atomic_path
 from npmp_studio.model.config import ModelConfig, TrainConfig, learning_rate_at
 from npmp_studio.model.data import clip_frame_features, data_hash, dataset_clips, features_digest, load_bc, load_lfpc
 from npmp_studio.model.networks import NPMP
@@ -27,15 +27,8 @@ from npmp_studio.model.widen import can_widen, widen_npmp
 
 
 def atomic_torch_save(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
+    with atomic_path(path) as temp:
         torch.save(obj, temp)
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
 
 
 def weights_digest(model: NPMP) -> str:

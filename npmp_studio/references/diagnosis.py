@@ -21,16 +21,14 @@ dynamics and attributes:
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from npmp_studio.atomic import write_json
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.humanoid import Humanoid, load_humanoid
 from npmp_studio.references.contacts import PART_BODIES, _runs, track_parts, unsupported_phases
@@ -222,11 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     results = diagnose_library(args.library, args.clip)
     print(diagnosis_markdown(results, len(args.clip or library.names())))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        handle, temp = tempfile.mkstemp(dir=args.json.parent, suffix=".tmp")
-        with os.fdopen(handle, "w") as f:
-            json.dump([asdict(r) for r in results], f, indent=1)
-        os.replace(temp, args.json)
+        write_json(args.json, [asdict(r) for r in results])
     return 0
 
 

@@ -15,12 +15,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from npmp_studio.atomic import save_npz
 from npmp_studio.clips.features import body_positions
 from npmp_studio.clips.keypoints import KEYPOINT_BODY
 from npmp_studio.clips.library import ClipLibrary, write_library
@@ -347,12 +347,8 @@ def _finish(body: Humanoid, clip: ReferenceTrajectory, labels: np.ndarray, qpos:
 
 
 def _save(path: Path, result: ClipResult, digest: str) -> None:
-    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    with open(temp, "wb") as f:
-        np.savez(f, qpos=result.qpos, contacts=result.contacts, ctrl=result.ctrl, act0=result.act0,
-                 report=json.dumps(result.report), digest=digest)
-    os.replace(temp, path)
+    save_npz(path, qpos=result.qpos, contacts=result.contacts, ctrl=result.ctrl, act0=result.act0,
+             report=json.dumps(result.report), digest=digest)
 
 
 def _load(path: Path, digest: str) -> ClipResult | None:

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from npmp_studio.atomic import atomic_path
 from npmp_studio.facade import DEFAULT_MODEL, DEFAULT_REFERENCES, REPO_ROOT
 from npmp_studio.model.train import load_model, weights_digest
 from npmp_studio.reuse.env import HumanoidTaskEnv, ReuseEnvConfig, load_decoder, start_states
@@ -80,15 +79,8 @@ class ReuseTrainConfig:
 
 
 def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        write(temp)
-        os.replace(temp, path)
-    finally:
-        if os.path.exists(temp):
-            os.remove(temp)
+    with atomic_path(path) as temp:
+        write(str(temp))
 
 
 def model_training_clips(model_path: str | Path) -> tuple[str, ...]:
