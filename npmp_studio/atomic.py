@@ -20,6 +20,14 @@ import numpy as np
 
 
 def _umask() -> int:
+    """The process's umask, read without changing it where Linux reports it (setting and
+    restoring it would race with other threads creating files, e.g. the app's)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
     mask = os.umask(0)
     os.umask(mask)
     return mask
