@@ -62,7 +62,7 @@ def main() -> None:
         parser.error("--episodes must be at least 1")
     decoder = load_decoder(args.model)
     env = HumanoidTaskEnv(ReuseEnvConfig(task="speed"), start_states(DEFAULT_REFERENCES, model_training_clips(args.model)), decoder)
-    print(f"| latents | episodes | seconds up: median | mean | max |\n|---|---|---|---|---|")
+    print("| latents | episodes | seconds up: median | mean | max |\n|---|---|---|---|---|")
     for process in PROCESSES:
         seconds = [survive(env, process, seed) for seed in range(args.episodes)]
         print(f"| {process} | {args.episodes} | {np.median(seconds):.2f} | {np.mean(seconds):.2f} | {max(seconds):.2f} |", flush=True)
