@@ -303,7 +303,11 @@ def dagger(
     except (ValueError, FileNotFoundError) as error:
         print(f"npmp-studio dagger: {error}", file=sys.stderr)
         return 2
-    print(f"wrote {dataset / 'dagger'}: {len(done)} clips")
+    from npmp_studio.model.dagger import iteration_summary
+
+    made = iteration_summary(dataset, done, rollouts)
+    print(f"wrote {dataset / 'dagger'}: {made['clips']} clips; this iteration {made['runs']} runs, {made['states']:,} states, "
+          f"{made['fell']:.0%} of runs fell; {made['rows']:,} rows in all ({made['iterations']} iteration(s))")
     return 0
 
 

@@ -290,6 +290,15 @@ def test_training_reads_the_dagger_rows_beside_the_rollouts(tmp_path, two_clip_d
     stamp = path.stat().st_mtime_ns
     build_dagger(second, DEFAULT_REFERENCES, experts, dataset, config=DaggerConfig(rollouts=2, seed=1), progress=False, aggregate=True)
     assert path.stat().st_mtime_ns == stamp
+    from npmp_studio.model.dagger import iteration_summary
+
+    made = iteration_summary(dataset, clips, rollouts=2)
+    newest, everything = 0, 0
+    for c in clips:
+        with h5py.File(dataset / "dagger" / f"{c}.h5", "r") as f:
+            newest, everything = newest + int(f["episode_length"][-2:].sum()), everything + len(f["proprio"])
+    assert made["runs"] == 4 and made["iterations"] == 2 and 0.0 <= made["fell"] <= 1.0
+    assert made["states"] == newest and made["rows"] == everything > newest  # the second iteration's runs; all rows
     assert len(load_bc(dataset, clips, 10, dagger=True).proprio) > len(both.proprio)
 
 

@@ -128,6 +128,26 @@ def _concatenate(first: dict[str, np.ndarray], second: dict[str, np.ndarray]) ->
     return joined
 
 
+def iteration_summary(dataset_dir: str | Path, names: list[str], rollouts: int) -> dict:
+    """What an iteration collected: its runs (the last ``rollouts`` episodes of each clip's file,
+    the newest iteration's also when rows are aggregated), their states and the share that fell,
+    and the rows in the files in all. The share that fell says how far the labels reach: labels
+    from states on the way to a fall are the expert's law extrapolated."""
+    import h5py
+
+    runs = states = fell = rows = 0
+    iterations = 0
+    for name in names:
+        with h5py.File(Path(dataset_dir) / "dagger" / f"{name}.h5", "r") as f:
+            lengths, failed = f["episode_length"][-rollouts:], f["episode_failed"][-rollouts:]
+            runs, states, fell = runs + len(lengths), states + int(lengths.sum()), fell + int(failed.sum())
+            rows += len(f["proprio"])
+            models = f.attrs.get("dagger_of", "")
+            iterations = max(iterations, len(json.loads(models)) if models.startswith("[") else 1)
+    return {"clips": len(names), "runs": runs, "states": states, "fell": fell / max(runs, 1), "rows": rows,
+            "iterations": iterations}
+
+
 def build_dagger(model_path: str | Path, library_path: str | Path, experts_dir: str | Path, dataset_dir: str | Path, *,
                  names: list[str] | None = None, config: DaggerConfig = DaggerConfig(), progress: bool = True,
                  nominal_dir: str | Path | None = None, experts_summary: str | Path | None = None, workers: int = 1,
