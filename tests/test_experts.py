@@ -495,3 +495,53 @@ def test_swing_clearance_cost_is_the_low_swing_soles_height_change_and_keeps_a_s
         falls[clearance] = evaluate(reference, FeedbackPolicy(states[:-1], controls, gains), controls, states[0], 0.1, 20,
                                     seed=2000).fall_rate
     assert falls[1000.0] < falls[0.0], falls
+
+
+def test_balance_cost_is_the_capture_points_horizontal_change():
+    """``FeedbackConfig.balance``: per nominal state, the cost's quadratic form on a small
+    joint-space step is the weight times the squared horizontal move of the walker's centre of
+    mass (finite differences), and on a velocity step the squared move of its velocity (MuJoCo's
+    own subtree velocity) times ``sqrt(z / g)``: the capture point to first order. A negative
+    weight is refused."""
+    import copy
+
+    import mujoco
+
+    from npmp_studio.experts.feedback import FeedbackConfig, balance_costs, lqr_gains
+    from npmp_studio.experts.nominal import load_nominal
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
+
+    require_data()
+    states, _ = load_nominal(DEFAULT_EXPERTS_SUMMARY.parent / "experts", "deepmimic_zombie_walk")
+    body = load_humanoid()
+    model = copy.deepcopy(body.model)
+    data = mujoco.MjData(model)
+    nq, nv = model.nq, model.nv
+    picked = states[::10][:5]
+    costs = balance_costs(body, picked, 40.0)
+    rng = np.random.default_rng(1)
+
+    def com_and_velocity(qpos, qvel):
+        data.qpos[:], data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(model, data)
+        mujoco.mj_subtreeVel(model, data)
+        return data.subtree_com[1].copy(), data.subtree_linvel[1].copy()
+
+    for state, cost in zip(picked, costs):
+        qpos, qvel = state[:nq], state[nq : nq + nv]
+        com, velocity = com_and_velocity(qpos, qvel)
+        step = 1e-5 * rng.standard_normal(nv)
+        moved = qpos.copy()
+        mujoco.mj_integratePos(model, moved, step, 1.0)
+        moved_com, _ = com_and_velocity(moved, qvel)
+        np.testing.assert_allclose(step @ cost[:nv, :nv] @ step, 40.0 * np.sum((moved_com - com)[:2] ** 2), rtol=1e-3)
+        kick = 1e-3 * rng.standard_normal(nv)
+        _, kicked = com_and_velocity(qpos, qvel + kick)
+        lag_squared = com[2] / np.linalg.norm(model.opt.gravity)
+        np.testing.assert_allclose(kick @ cost[nv : 2 * nv, nv : 2 * nv] @ kick,
+                                   40.0 * lag_squared * np.sum((kicked - velocity)[:2] ** 2), rtol=1e-6)
+        assert not cost[2 * nv :].any() and not cost[:, 2 * nv :].any()  # actuator states carry no balance cost
+    with pytest.raises(ValueError, match="balance must be >= 0"):
+        lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), FeedbackConfig(balance=-1.0), states)
+    with pytest.raises(ValueError, match="needs the nominal states"):
+        lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), FeedbackConfig(balance=1.0))

@@ -51,6 +51,12 @@ class FeedbackConfig:
     (per m^2, ``J_z^T J_z`` as for the clearance; ``clearance_velocity`` of it on the vertical
     velocity): the deepmimic stealthy walk's noisy rollouts fell when a foot that the nominal has
     down had not landed yet. 0: off."""
+    balance: float = 0.0
+    """Weight (per m^2) on the horizontal deviation of the capture point, the centre of mass
+    plus its velocity times ``sqrt(z / g)`` (``z`` its nominal height): the quantity that says
+    whether a perturbed body can still be caught over its feet, which the joint-space weights
+    leave implicit (the experts issue asks for balance to be weighed explicitly;
+    :func:`balance_costs`). 0: off."""
 
 
 def linearise(body: Humanoid, states: np.ndarray, controls: np.ndarray, eps: float = 1e-6, centered: bool = False):
@@ -161,12 +167,36 @@ def swing_clearance_costs(body: Humanoid, states: np.ndarray, config: FeedbackCo
     return costs
 
 
+def balance_costs(body: Humanoid, states: np.ndarray, weight: float) -> np.ndarray:
+    """(S, nx, nx) state costs ``weight v^T v`` per nominal state, ``v`` the (2, nx) linear map
+    from a tangent-state deviation to the capture point's horizontal deviation:
+    ``J_com dq + sqrt(z / g) J_com dqvel`` (``J_com`` the walker's centre-of-mass Jacobian, x and
+    y rows). The change of ``J_com`` and of the height with the state is left out: first order."""
+    model = copy.deepcopy(body.model)
+    data = mujoco.MjData(model)
+    nq, nv, na = model.nq, model.nv, model.na
+    root = 1  # the walker's root body: its subtree is the whole walker (body 0 is the world)
+    costs = np.zeros((len(states), 2 * nv + na, 2 * nv + na))
+    jacobian = np.zeros((3, nv))
+    gravity = float(np.linalg.norm(model.opt.gravity))
+    for t, state in enumerate(states):
+        data.qpos[:], data.qvel[:], data.act[:] = state[:nq], state[nq : nq + nv], state[nq + nv :]
+        mujoco.mj_forward(model, data)
+        mujoco.mj_jacSubtreeCom(model, data, jacobian, root)
+        lag = np.sqrt(max(float(data.subtree_com[root][2]), 1e-3) / gravity)
+        v = np.zeros((2, 2 * nv + na))
+        v[:, :nv], v[:, nv : 2 * nv] = jacobian[:2], lag * jacobian[:2]
+        costs[t] = weight * v.T @ v
+    return costs
+
+
 def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConfig = FeedbackConfig(),
               states: np.ndarray | None = None) -> np.ndarray:
     """(S, nu, nx) time-varying LQR gains by the backward Riccati recursion.
 
     ``states``: the nominal states the steps start from (S or S + 1 of them), needed when
-    ``config.clearance`` > 0 (:func:`swing_clearance_costs` adds to each step's state cost).
+    ``config.clearance``, ``stance`` or ``balance`` > 0 (:func:`swing_clearance_costs` and
+    :func:`balance_costs` add to each step's state cost).
 
     With ``config.risk`` > 0 the cost-to-go ``P`` a step hands back is first inflated as the
     risk-sensitive recursion does for noise ``w ~ N(0, s B B^T)`` entering with the controls:
@@ -177,11 +207,17 @@ def lqr_gains(body: Humanoid, a: np.ndarray, b: np.ndarray, config: FeedbackConf
         raise ValueError(f"FeedbackConfig.risk must be in [0, 1), got {config.risk}")
     if config.clearance < 0.0 or config.stance < 0.0 or config.clearance_height <= 0.0 or config.clearance_velocity < 0.0:
         raise ValueError(f"FeedbackConfig clearance and stance weights must be >= 0 and its height > 0, got {config}")
+    if config.balance < 0.0:
+        raise ValueError(f"FeedbackConfig.balance must be >= 0, got {config.balance}")
     extra = None
-    if config.clearance > 0.0 or config.stance > 0.0:
+    if config.clearance > 0.0 or config.stance > 0.0 or config.balance > 0.0:
         if states is None or len(states) < len(a):
-            raise ValueError("FeedbackConfig.clearance or .stance > 0 needs the nominal states the steps start from")
-        extra = swing_clearance_costs(body, states[: len(a)], config)
+            raise ValueError("FeedbackConfig.clearance, .stance or .balance > 0 needs the nominal states the steps start from")
+        extra = np.zeros((len(a), a.shape[1], a.shape[1]))
+        if config.clearance > 0.0 or config.stance > 0.0:
+            extra += swing_clearance_costs(body, states[: len(a)], config)
+        if config.balance > 0.0:
+            extra += balance_costs(body, states[: len(a)], config.balance)
     nv = body.nv
     weights = np.zeros(a.shape[1])
     weights[0:3] = config.position

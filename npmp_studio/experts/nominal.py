@@ -85,7 +85,10 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = T
     states, controls = load_nominal(nominal_dir, clip)
     digest = nominal_digest(nominal_dir, clip)
     if weights is not None:  # the file's hash covers them already; said again so no other law's cache can match
-        digest += ":" + json.dumps(dataclasses.asdict(weights), sort_keys=True)
+        said = dataclasses.asdict(weights)
+        if not weights.balance:  # the balance cost off: the digest the caches fitted before it have
+            del said["balance"]
+        digest += ":" + json.dumps(said, sort_keys=True)
     cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
     gains = _cached_gains(cache, digest, len(controls))
     source = "fitted along the nominal (cached)" if weights is None else "fitted along the nominal with its own weights (cached)"

@@ -88,6 +88,8 @@ class ExpertConfig:
                 del feedback[name]
         if not self.feedback.stance:  # likewise the stance cost
             del feedback["stance"]
+        if not self.feedback.balance:  # and the balance cost
+            del feedback["balance"]
         text = json.dumps({"version": FEEDBACK_VERSION, "mpc": self.mpc_key(), "feedback": feedback,
                            "rollouts": self.rollouts}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:12]
