@@ -111,10 +111,12 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
     """From the one-shot latents of a clip the decoder falls on: the scores never fall, the
     latents it returns score the last one in physics, and it is deterministic."""
     from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
-    from npmp_studio.model.imitation import encode_reference, make_env
+    from npmp_studio.model.imitation import encode_reference, imitate, make_env
 
-    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls at step 51 of 137
+    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls about half way (137 steps)
     initial = encode_reference(session.model, env)
+    fall = imitate(session.model, env, initial).survived_steps
+    assert 45 < fall < 137
     config = OptimiseConfig(search_rounds=3, search_samples=4)
     found, scores = search_in_physics(session.model, env, initial, config)
     assert len(scores) == 4 and all(b >= a for a, b in zip(scores, scores[1:]))
@@ -125,7 +127,7 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
     # No rounds: nothing beat the latents, which come back as they were (the record keeps its label).
     assert search_in_physics(session.model, env, initial, dataclasses.replace(config, search_rounds=0))[0] is initial
     if scores[-1] > scores[0]:  # only the steps from a little before the fall were perturbed
-        start = max(0, 51 - config.search_window)
+        start = max(0, fall - config.search_window)
         np.testing.assert_array_equal(found[:start], initial[:start])
         assert np.abs(found[start:] - initial[start:]).max() > 0
 
@@ -135,10 +137,12 @@ def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(s
     fall; with the first search's windows it is the first search itself; and after the first
     search it keeps the first search's best unless it beats it."""
     from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
-    from npmp_studio.model.imitation import encode_reference, make_env
+    from npmp_studio.model.imitation import encode_reference, imitate, make_env
 
-    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls at step 51 of 137
+    env = make_env(session.library.load("cmu_007_05"))  # the one-shot run falls about half way (137 steps)
     initial = encode_reference(session.model, env)
+    fall = imitate(session.model, env, initial).survived_steps
+    assert 45 < fall < 137
     config = OptimiseConfig(search_rounds=2, search_samples=6, wide_search_windows=(35, 45))
     first, first_scores = search_in_physics(session.model, env, initial, config)
     same, same_scores = search_in_physics(session.model, env, initial, config, windows=(config.search_window,))
@@ -148,8 +152,8 @@ def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(s
     assert all(b >= a for a, b in zip(wide_scores, wide_scores[1:])) and wide_scores[0] == first_scores[0]
     assert wide_scores[-1] > wide_scores[0]  # (seed 1 finds a better run in its second round)
     # The samples start 35 or 45 steps before the fall, further back than the first search's 30.
-    np.testing.assert_array_equal(wide[: 51 - 45], initial[: 51 - 45])
-    assert np.abs(wide[51 - 45: 51 - config.search_window] - initial[51 - 45: 51 - config.search_window]).max() > 0
+    np.testing.assert_array_equal(wide[: fall - 45], initial[: fall - 45])
+    assert np.abs(wide[fall - 45: fall - config.search_window] - initial[fall - 45: fall - config.search_window]).max() > 0
     with_wide = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=2))
     without = session.optimise("cmu_007_05", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=0))
     assert with_wide["search_returns"] == without["search_returns"]
