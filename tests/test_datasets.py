@@ -195,17 +195,16 @@ def test_a_nominal_with_weights_of_its_own_overrides_the_work_folders_gains(tmp_
     """A tuned nominal (``feedback_weights``) is the clip's expert even where the work folder
     has a run: its gains (here seeded in the cache under the nominal's hash and weights) make
     the data, not the work folder's (here zero: open loop)."""
-    import dataclasses
     import json
 
     from npmp_studio.datasets.stage import DatasetConfig, build_datasets
-    from npmp_studio.experts.nominal import _store_gains, nominal_digest
+    from npmp_studio.experts.nominal import _store_gains, nominal_digest, weights_digest
     from npmp_studio.experts.stage import atomic_savez
     from npmp_studio.experts.tuning import CANDIDATES
 
     nominals, work = tmp_path / "nominals", tmp_path / "work"
     states = np.vstack([walk_expert.policy.states, walk_expert.policy.states[-1:]])
-    weights = json.dumps(dataclasses.asdict(CANDIDATES["states_x3"]), sort_keys=True)
+    weights = weights_digest(CANDIDATES["states_x3"])
     atomic_savez(nominals / "cmu_007_08.npz", states=states, controls=walk_expert.policy.controls, feedback_weights=np.array(weights))
     record = json.dumps({"clip": "cmu_007_08", "working": True})
     atomic_savez(work / "cmu_007_08.npz", record=record, states=states, controls=walk_expert.policy.controls)

@@ -68,6 +68,14 @@ def has_expert(clip: str, *, work_dir: Path, nominal_dir: Path) -> bool:
     return in_work or nominal_path(nominal_dir, clip).is_file()
 
 
+def weights_digest(weights: FeedbackConfig) -> str:
+    """The part of a fitted-gains cache key that names a law's LQR weights (a ``FeedbackConfig``)."""
+    said = dataclasses.asdict(weights)
+    if not weights.balance:  # the balance cost off: the digest the caches fitted before it have
+        del said["balance"]
+    return json.dumps(said, sort_keys=True)
+
+
 def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = True) -> tuple[Expert, str]:
     """The expert of ``clip`` and where its gains came from; FileNotFoundError without one.
     ``tuned``: with the LQR weights the nominal carries (``experts.tuning``); False: the
@@ -85,10 +93,7 @@ def find_expert(clip: str, *, work_dir: Path, nominal_dir: Path, tuned: bool = T
     states, controls = load_nominal(nominal_dir, clip)
     digest = nominal_digest(nominal_dir, clip)
     if weights is not None:  # the file's hash covers them already; said again so no other law's cache can match
-        said = dataclasses.asdict(weights)
-        if not weights.balance:  # the balance cost off: the digest the caches fitted before it have
-            del said["balance"]
-        digest += ":" + json.dumps(said, sort_keys=True)
+        digest += ":" + weights_digest(weights)
     cache = Path(work_dir) / "fitted_gains" / f"{clip}.npz"
     gains = _cached_gains(cache, digest, len(controls))
     source = "fitted along the nominal (cached)" if weights is None else "fitted along the nominal with its own weights (cached)"
