@@ -333,6 +333,7 @@ def train(
     frozen_decoder: bool | None = None,
     lfpc_weight: float | None = None,
     drop_before_fall: int | None = None,
+    dagger_drop_before_fall: int | None = None,
     library: Path = DEFAULT_REFERENCES,
     init_from: Path | None = None,
 ) -> int:
@@ -370,6 +371,9 @@ def train(
             nominals to every step (default: the config's; 0: BC alone).
         drop_before_fall: Leave out the last N steps of every expert rollout that ended in a
             fall (default: the config's; 0: every step).
+        dagger_drop_before_fall: The same for the DAgger runs that ended in a fall (their last
+            steps are labelled by an expert law that cannot save them either; default: the
+            config's; 0: every step).
         library: References library of the training clips (read with --encoder-input clip).
         init_from: Start a new run from this model's weights (e.g. the shipped model, to go on
             training it with DAgger data); --steps then counts the new run's steps. A --config
@@ -399,7 +403,8 @@ def train(
                                        "mirror": mirror, "dagger": dagger, "dagger_fraction": dagger_fraction,
                                        "balance_clips": balance_clips, "learning_rate": learning_rate,
                                        "final_learning_rate": final_learning_rate, "encoder_input": encoder_input, "frozen_decoder": frozen_decoder,
-                                       "lfpc_weight": lfpc_weight, "drop_before_fall": drop_before_fall}.items() if v is not None}
+                                       "lfpc_weight": lfpc_weight, "drop_before_fall": drop_before_fall,
+                                       "dagger_drop_before_fall": dagger_drop_before_fall}.items() if v is not None}
         if clip:
             overrides["clips"] = tuple(clip)
         settings = dataclasses.replace(base, model=model, **overrides)
@@ -410,6 +415,7 @@ def train(
                                     (settings.lfpc_weight >= 0 and (settings.lfpc_weight == 0 or settings.objective == "bc"),
                                      "--lfpc-weight must be >= 0, and is for --objective bc"),
                                     (settings.drop_before_fall >= 0, "--drop-before-fall must be >= 0"),
+                                    (settings.dagger_drop_before_fall >= 0, "--dagger-drop-before-fall must be >= 0"),
                                     (settings.final_learning_rate is None or 0 < settings.final_learning_rate <= settings.learning_rate,
                                      "--final-learning-rate must be in (0, --learning-rate]")) if not ok]
         if problems:

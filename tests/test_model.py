@@ -437,3 +437,19 @@ def test_drop_before_fall_keeps_windows_out_of_the_last_steps_of_falling_rollout
     assert len(kept.starts) < len(every.starts)
     with pytest.raises(ValueError, match="drop_before_fall"):
         TrainConfig.from_dict({"drop_before_fall": -1})
+
+    # The same file as DAgger rows: drop_before_fall leaves them whole, dagger_drop_before_fall
+    # trims their falling runs the same way (and leaves the rollouts whole).
+    (dataset / "dagger").mkdir()
+    shutil.copy(dataset / "bc" / "cmu_007_08.h5", dataset / "dagger" / "cmu_007_08.h5")
+    rows = len(every.proprio)
+    both = load_bc(dataset, ["cmu_007_08"], length, dagger=True)
+    rollouts_trimmed = load_bc(dataset, ["cmu_007_08"], length, dagger=True, drop_before_fall=drop)
+    dagger_trimmed = load_bc(dataset, ["cmu_007_08"], length, dagger=True, dagger_drop_before_fall=drop)
+    as_sets = lambda data, lo, hi: sorted(int(s) - lo for s in data.starts if lo <= s < hi)
+    assert as_sets(rollouts_trimmed, 0, rows) == as_sets(kept, 0, rows)
+    assert as_sets(rollouts_trimmed, rows, 2 * rows) == as_sets(both, rows, 2 * rows)
+    assert as_sets(dagger_trimmed, 0, rows) == as_sets(every, 0, rows)
+    assert as_sets(dagger_trimmed, rows, 2 * rows) == as_sets(kept, 0, rows)
+    with pytest.raises(ValueError, match="dagger_drop_before_fall"):
+        TrainConfig.from_dict({"dagger_drop_before_fall": -1})

@@ -84,6 +84,12 @@ class TrainConfig:
     the student imitates them on the states it reaches before it falls too (docs/RESULTS.md: the
     student's one-shot length follows its expert's fall rate). 0: every logged step."""
 
+    dagger_drop_before_fall: int = 0
+    """The same for the DAgger runs (with ``dagger``): leave out the last this many steps of every
+    run that ended in a fall. Their labels are the expert's law at states it cannot save either:
+    handed the body 0.6 s before a one-shot run's termination, the law falls too (docs/RESULTS.md,
+    "Where the one-shot runs leave the experts' reach"). 0: every logged step."""
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
 
@@ -104,6 +110,8 @@ class TrainConfig:
             raise ValueError("lfpc_weight does not combine with encoder_input 'clip' (the LFPC copies carry their own features)")
         if config.drop_before_fall < 0:
             raise ValueError(f"drop_before_fall must be >= 0, got {config.drop_before_fall}")
+        if config.dagger_drop_before_fall < 0:
+            raise ValueError(f"dagger_drop_before_fall must be >= 0, got {config.dagger_drop_before_fall}")
         if config.final_learning_rate is not None and not 0 < config.final_learning_rate <= config.learning_rate:
             raise ValueError(f"final_learning_rate must be in (0, learning_rate = {config.learning_rate}], got {config.final_learning_rate}")
         return config

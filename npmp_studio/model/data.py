@@ -114,14 +114,16 @@ class BCData:
 
 def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False,
             dagger_fraction: float | None = None, balance_clips: bool = False,
-            clip_features: dict[str, np.ndarray] | None = None, drop_before_fall: int = 0) -> BCData:
+            clip_features: dict[str, np.ndarray] | None = None, drop_before_fall: int = 0,
+            dagger_drop_before_fall: int = 0) -> BCData:
     """The rollouts of ``clips`` (and, with ``mirror``, their mirrored copies; with ``dagger``,
     the model's own runs labelled by the experts, :mod:`npmp_studio.model.dagger`, a share
     ``dagger_fraction`` of each batch if given; ``balance_clips``: windows drawn clip by clip).
     ``clip_features`` (:func:`clip_frame_features`): the encoder's input of every rollout step is
     its clip's frame on itself at the step's clip step, not the logged features.
     ``drop_before_fall``: no window reaches into the last this many steps of an expert rollout
-    that ended in a fall (``episode_failed``; DAgger rows are kept whole)."""
+    that ended in a fall (``episode_failed``); ``dagger_drop_before_fall``: the same for the
+    DAgger runs."""
     if balance_clips and dagger_fraction is not None:
         raise ValueError("balance_clips and dagger_fraction do not combine (both choose where a window comes from)")
     proprio, reference, target, starts, offset = [], [], [], [], 0
@@ -148,10 +150,11 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
             else:
                 reference.append(f["reference"][:].astype(np.float32))
             target.append(f["mean_action"][:])
-            failed = f["episode_failed"][:] if drop_before_fall and path.parent.name != "dagger" else None
+            drop = dagger_drop_before_fall if path.parent.name == "dagger" else drop_before_fall
+            failed = f["episode_failed"][:] if drop else None
             for episode, (start, count) in enumerate(zip(f["episode_start"][:], f["episode_length"][:])):
                 if failed is not None and failed[episode]:
-                    count -= drop_before_fall
+                    count -= drop
                 if count >= length:
                     starts.append(offset + start + np.arange(count - length + 1))
                     (dagger_starts if path.parent.name == "dagger" else other_starts).append(starts[-1])

@@ -100,7 +100,7 @@ def train(config: TrainConfig, dataset_dir: str | Path, run_dir: str | Path, *, 
         clip_features = clip_frame_features(library, clips)
     data = load_lfpc(dataset_dir, clips, length) if config.objective == "lfpc" else load_bc(
         dataset_dir, clips, length, config.mirror, config.dagger, config.dagger_fraction, config.balance_clips, clip_features,
-        config.drop_before_fall)
+        config.drop_before_fall, config.dagger_drop_before_fall)
     with_lfpc = config.objective == "bc" and config.lfpc_weight > 0
     lfpc_data = load_lfpc(dataset_dir, clips, length) if with_lfpc else None
     digest = data_hash(dataset_dir, clips, config.objective, config.mirror, config.dagger, with_lfpc)
