@@ -163,6 +163,30 @@ def test_balanced_sampling_draws_each_clip_equally_however_many_windows_it_has(t
         load_bc(two_clip_dataset, clips, 10, balance_clips=True, dagger_fraction=0.5)
 
 
+def test_loaded_rows_are_the_files_rows_and_batches_and_normalisers_see_them_in_float32(two_clip_dataset):
+    import h5py
+
+    from npmp_studio.model.data import load_bc
+    from npmp_studio.model.networks import Normaliser
+
+    clips = ["cmu_007_08", "deepmimic_jog"]
+    data = load_bc(two_clip_dataset, clips, 10, mirror=True)
+    files = [h5py.File(two_clip_dataset / kind / f"{clip}.h5", "r") for kind in ("bc", "bc_mirrored") for clip in clips]
+    for name, loaded in (("proprio", data.proprio), ("reference", data.reference), ("mean_action", data.target)):
+        stored = np.concatenate([f[name][:] for f in files])
+        assert loaded.numpy().dtype == stored.dtype  # float16 references stay float16 in memory
+        np.testing.assert_array_equal(loaded.numpy(), stored)
+    proprio, reference, target = data.batch(8, 10, np.random.default_rng(0))
+    assert reference.dtype == proprio.dtype == target.dtype == torch.float32
+    # The chunked float64 fit gives torch's whole-array mean and (unbiased) std.
+    norm = Normaliser(data.reference.shape[1])
+    norm.fit(data.reference, chunk=1000)
+    whole = data.reference.double()
+    std = whole.std(0)
+    torch.testing.assert_close(norm.mean, whole.mean(0).float())
+    torch.testing.assert_close(norm.std, torch.where(std > 1e-6, std, torch.ones_like(std)).float())
+
+
 # --- DAgger: the model's own runs, labelled by the expert ---------------------------------------
 
 

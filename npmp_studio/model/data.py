@@ -98,7 +98,7 @@ class BCData:
     def batch(self, size: int, length: int, rng: np.random.Generator):
         first = self.window_starts(size, rng)
         index = torch.as_tensor(first[:, None] + np.arange(length)[None, :])
-        return self.proprio[index], self.reference[index], self.target[index]
+        return self.proprio[index], self.reference[index].float(), self.target[index]
 
     def window_starts(self, size: int, rng: np.random.Generator) -> np.ndarray:
         """The first rows of ``size`` subsequences."""
@@ -110,6 +110,24 @@ class BCData:
         from_dagger = int(round(size * self.dagger_fraction))
         return np.concatenate([self.dagger_starts[rng.integers(0, len(self.dagger_starts), from_dagger)],
                                self.other_starts[rng.integers(0, len(self.other_starts), size - from_dagger)]])
+
+
+def _count_rows(paths: list[Path]) -> tuple[int, bool]:
+    """Rows in all of ``paths`` (each checked to exist and be a BC file first), and whether
+    every file stores its reference features as float16."""
+    rows, half = 0, True
+    for path in paths:
+        clip = path.stem
+        if not path.is_file():
+            if path.parent.name == "dagger":
+                raise FileNotFoundError(f"{path}: no DAgger data for clip {clip!r} (run `npmp-studio dagger` first, "
+                                        "or set \"dagger\": false in the training config)")
+            hint = " or set \"mirror\": false in the training config" if path.parent.name == "bc_mirrored" else ""
+            raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first{hint})")
+        with _open(path, FORMAT_BC) as f:
+            rows += len(f["proprio"])
+            half = half and f["reference"].dtype == np.float16
+    return rows, half
 
 
 def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool = False, dagger: bool = False,
@@ -126,30 +144,38 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
     DAgger runs."""
     if balance_clips and dagger_fraction is not None:
         raise ValueError("balance_clips and dagger_fraction do not combine (both choose where a window comes from)")
-    proprio, reference, target, starts, offset = [], [], [], [], 0
+    paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror, dagger) for clip in clips]
+    rows, stored_half = _count_rows(paths)
+    # One array per field, filled file by file: concatenating per-file copies needed twice the
+    # memory at the end, which the aggregated DAgger rows (over a million) no longer leave free.
+    with _open(paths[0], FORMAT_BC) as f:
+        widths = {name: f[name].shape[1] for name in ("proprio", "reference", "mean_action")}
+    if clip_features is not None:
+        widths["reference"] = next(iter(clip_features.values())).shape[1]
+    # The reference features (most of the bytes) stay in the type they were stored in when that
+    # is float16: a batch converts its rows to float32, the same values as converting them all.
+    reference_type = np.float16 if clip_features is None and stored_half else np.float32
+    proprio = np.empty((rows, widths["proprio"]), np.float32)
+    reference = np.empty((rows, widths["reference"]), reference_type)
+    target = np.empty((rows, widths["mean_action"]), np.float32)
+    starts, offset = [], 0
     by_clip: dict[str, list[np.ndarray]] = {}
     dagger_starts, other_starts = [], []
-    paths = [Path(dataset_dir) / kind / f"{clip}.h5" for kind in data_kinds("bc", mirror, dagger) for clip in clips]
     for path in paths:
         clip = path.stem
-        if not path.is_file():
-            if path.parent.name == "dagger":
-                raise FileNotFoundError(f"{path}: no DAgger data for clip {clip!r} (run `npmp-studio dagger` first, "
-                                        "or set \"dagger\": false in the training config)")
-            hint = " or set \"mirror\": false in the training config" if path.parent.name == "bc_mirrored" else ""
-            raise FileNotFoundError(f"{path}: no rollouts for clip {clip!r} (run `npmp-studio rollouts` first{hint})")
         with _open(path, FORMAT_BC) as f:
-            proprio.append(f["proprio"][:])
+            end = offset + len(f["proprio"])
+            proprio[offset:end] = f["proprio"][:]
             if clip_features is not None and path.parent.name == "bc":
                 table, steps = clip_features[clip], f["time_step"][:]
                 if len(steps) and steps.max() >= len(table):
                     raise ValueError(f"{path}: clip step {int(steps.max())} beyond the clip's {len(table)} frames in the library")
-                reference.append(table[steps].astype(np.float32))
+                reference[offset:end] = table[steps]
             elif clip_features is not None and path.parent.name == "bc_mirrored":
                 raise ValueError("encoder_input 'clip' does not combine with mirror (the mirrored clips are not in the library)")
             else:
-                reference.append(f["reference"][:].astype(np.float32))
-            target.append(f["mean_action"][:])
+                reference[offset:end] = f["reference"][:]
+            target[offset:end] = f["mean_action"][:]
             drop = dagger_drop_before_fall if path.parent.name == "dagger" else drop_before_fall
             failed = f["episode_failed"][:] if drop else None
             for episode, (start, count) in enumerate(zip(f["episode_start"][:], f["episode_length"][:])):
@@ -159,13 +185,13 @@ def load_bc(dataset_dir: str | Path, clips: list[str], length: int, mirror: bool
                     starts.append(offset + start + np.arange(count - length + 1))
                     (dagger_starts if path.parent.name == "dagger" else other_starts).append(starts[-1])
                     by_clip.setdefault(clip, []).append(starts[-1])
-            offset += len(f["proprio"])
+            offset = end
     if not starts:
         raise ValueError(f"{dataset_dir}: no episode of {length} steps in clips {clips}")
     if dagger_fraction is not None and not 0.0 <= dagger_fraction < 1.0:
         raise ValueError(f"dagger_fraction must be in [0, 1), got {dagger_fraction}")
-    data = BCData(torch.from_numpy(np.concatenate(proprio)), torch.from_numpy(np.concatenate(reference)),
-                  torch.from_numpy(np.concatenate(target)), np.concatenate(starts),
+    data = BCData(torch.from_numpy(proprio), torch.from_numpy(reference), torch.from_numpy(target),
+                  np.concatenate(starts),
                   *((np.concatenate(dagger_starts), np.concatenate(other_starts), dagger_fraction)
                     if dagger and dagger_fraction is not None and dagger_starts and other_starts else ()))
     if balance_clips:

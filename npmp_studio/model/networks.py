@@ -28,10 +28,18 @@ class Normaliser(nn.Module):
         self.register_buffer("mean", torch.zeros(size))
         self.register_buffer("std", torch.ones(size))
 
-    def fit(self, samples: torch.Tensor) -> None:
-        self.mean.copy_(samples.mean(0))
+    def fit(self, samples: torch.Tensor, chunk: int = 1 << 16) -> None:
+        # In float64 over chunks of rows: the whole-array temporaries of torch's std (as large as
+        # the training data, millions of rows) would not fit beside it, and float16 data (the
+        # stored reference features) would lose precision summed in its own type.
+        count = len(samples)
+        total = sum(part.double().sum(0) for part in samples.split(chunk))
+        mean = total / count
+        squares = sum(((part.double() - mean) ** 2).sum(0) for part in samples.split(chunk))
+        std = (squares / max(count - 1, 1)).sqrt()
+        self.mean.copy_(mean)
         # Constant features (e.g. touch sensors never fired) keep unit scale, not a division by 0.
-        self.std.copy_(torch.where(samples.std(0) > 1e-6, samples.std(0), torch.ones_like(self.mean)))
+        self.std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std
