@@ -126,10 +126,16 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
     np.testing.assert_array_equal(found, again)
     # No rounds: nothing beat the latents, which come back as they were (the record keeps its label).
     assert search_in_physics(session.model, env, initial, dataclasses.replace(config, search_rounds=0))[0] is initial
-    if scores[-1] > scores[0]:  # only the steps from a little before the fall were perturbed
+    # One round perturbs only the steps from a little before the one-shot run's fall. (Over
+    # several rounds the window follows the best run's fall, which may come a step earlier
+    # than the first one's if that run scores more before it.)
+    one, one_scores = search_in_physics(session.model, env, initial, config, rounds=1)
+    if one_scores[-1] > one_scores[0]:
         start = max(0, fall - config.search_window)
-        np.testing.assert_array_equal(found[:start], initial[:start])
-        assert np.abs(found[start:] - initial[start:]).max() > 0
+        np.testing.assert_array_equal(one[:start], initial[:start])
+        assert np.abs(one[start:] - initial[start:]).max() > 0
+    else:
+        assert one is initial
 
 
 def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(session):
