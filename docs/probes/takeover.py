@@ -1,5 +1,7 @@
 """python docs/probes/takeover.py MODEL OUT.json SHARD NSHARDS: for the model's training clips, the model's one-shot run;
-the expert's law (no noise) takes over k steps before the run's termination: does it recover?"""
+the expert's law (no noise) takes over k steps before the run's termination: does it recover? And, by bisection, the
+last step of the run at which the law still saves the body (keeps it up to 40 steps past the decoder's fall, or the
+clip's end): how long before the termination the run was already past its expert's reach."""
 import json, sys
 import numpy as np, torch
 from npmp_studio.clips.library import ClipLibrary
@@ -16,13 +18,14 @@ lib = ClipLibrary(DEFAULT_REFERENCES)
 records = shipped_records(DEFAULT_EXPERTS_SUMMARY)
 clips = sorted(meta['clips'])[shard::nshards]
 KS = [0, 3, 5, 10, 15, 20, 30]
+SAVED_PAST = 40  # steps past the decoder's fall the law must hold the body to count as saving it
 
 @torch.no_grad()
-def run(env, z, expert, switch):
-    """decoder until step `switch`, then the expert's law; returns the last step survived"""
+def run(env, z, expert, switch, until=None):
+    """decoder until step `switch`, then the expert's law; returns the last step survived (at most `until`)"""
     env.reset(0)
     last = env.last_step
-    steps = min(len(z), last)
+    steps = min(len(z), last, until or last)
     for t in range(steps):
         if t < switch:
             proprio, _ = split_observation(env)
@@ -43,5 +46,13 @@ for name in clips:
     r = {'clip': name, 'steps': n, 'fall': fall, 'expert_from_start': run(env, z, expert, 0)}
     if fall < n:
         r['takeover'] = {k: run(env, z, expert, max(fall - k, 0)) for k in KS}
+        until = min(fall + SAVED_PAST, n)
+        if run(env, z, expert, 0, until) >= until:
+            saves, falls = 0, fall  # the law from step `saves` keeps the body up to `until`; from `falls` it does not
+            while falls - saves > 2:
+                mid = (saves + falls) // 2
+                saves, falls = (mid, falls) if run(env, z, expert, mid, until) >= until else (saves, mid)
+            r['last_saving_handover'] = saves
+            r['past_reach_for'] = fall - saves
     res.append(r); print(json.dumps(r), flush=True)
 json.dump(res, open(out, 'w'))
