@@ -52,6 +52,52 @@ def test_one_solve_lowers_the_tracking_cost(tracker):
     assert gain.shape == (56, solver.nx)
 
 
+def test_reused_jacobians_linearise_only_the_first_and_new_steps_and_still_lower_the_cost(tracker):
+    """``jacobian_refresh_steps``: the next solve of a receding horizon takes the previous plan's
+    Jacobians beyond its first steps; finite differences only where the horizon is new."""
+    solver, state, ctrl = tracker
+    reusing = Tracker(solver.body, solver.ref_qpos, solver.ref_qvel, solver.ref_ctrl, solver.ref_act,
+                      ILQRConfig(horizon=4, iterations_per_step=1), jacobian_refresh_steps=1)
+    linearised = []
+    step = reusing.step
+
+    def counting(state, control, linearise):
+        linearised.append(linearise)
+        return step(state, control, linearise)
+
+    reusing.step = counting
+    plan = ctrl[:4].copy()
+    first, _, _ = reusing.optimise(state, plan, 0)
+    assert sum(linearised) in (4, 5)  # nothing to reuse (and the first step again after an improvement)
+    following, _, _ = reusing.step(state, first[0], False)
+    linearised.clear()
+    shifted = np.vstack([first[1:], ctrl[4:5]])
+    _, _, _, before = reusing.rollout(following, shifted, 1, False)
+    linearised.clear()
+    replanned, _, after = reusing.optimise(following, shifted, 1)
+    assert sum(linearised) in (2, 3)  # the first step (refreshed, again after an improvement), frame 4 (new)
+    assert after <= before
+    full, _, _ = solver.optimise(following, shifted, 1)  # the same solve with every step linearised
+    assert np.abs(replanned - full).mean() < 0.05
+
+
+def test_nominal_jacobians_replace_the_solves_finite_differences(tracker):
+    """``nominal_jacobians``: the backward pass takes a nominal's (A, B) by reference frame; the
+    rollouts still step the true dynamics."""
+    solver, state, ctrl = tracker
+    plan = ctrl[:4].copy()
+    _, a_list, b_list, before = solver.rollout(state, plan, 0, True)
+    fixed = Tracker(solver.body, solver.ref_qpos, solver.ref_qvel, solver.ref_ctrl, solver.ref_act, solver.config,
+                    nominal_jacobians=(np.array(a_list), np.array(b_list)))
+    linearised = []
+    step = fixed.step
+    fixed.step = lambda state, control, linearise: linearised.append(linearise) or step(state, control, linearise)
+    replanned, _, after = fixed.optimise(state, plan, 0)
+    assert not any(linearised) and after <= before
+    full, _, _ = solver.optimise(state, plan, 0)  # at the nominal itself its Jacobians are the solve's own
+    np.testing.assert_allclose(replanned, full, atol=1e-6)
+
+
 def test_body_position_cost_gradient_matches_finite_differences(tracker):
     """The Gauss-Newton body term: its gradient in the tangent space is the cost's derivative."""
     solver, state, _ = tracker

@@ -63,8 +63,27 @@ class Tracker:
     """iLQR over a reference ``qpos (T, nq)``, ``qvel (T, nv)``, feed-forward ``ctrl (T, nu)``."""
 
     def __init__(self, body: Humanoid, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
-                 acts: np.ndarray, config: ILQRConfig = ILQRConfig()):
+                 acts: np.ndarray, config: ILQRConfig = ILQRConfig(),
+                 nominal_jacobians: tuple[np.ndarray, np.ndarray] | None = None,
+                 jacobian_refresh_steps: int | None = None):
+        """``nominal_jacobians``: control-step ``(A (S, nx, nx), B (S, nx, nu))`` along an expert's
+        nominal, indexed by reference frame, for the backward pass instead of finite differences
+        at every solve: the rollouts keep the true dynamics, a solve costs a fraction of a second
+        instead of seconds. Measured on the shipped decoder's one-shot runs 0.3 s past the reach
+        of the clip's time-indexed law (docs/RESULTS.md, "Re-planning"): it saved 5 of 36 there, the
+        finite-difference solves 7 of 7; far from the nominal its Jacobians are not the body's.
+
+        ``jacobian_refresh_steps`` (n): each solve linearises only the first n steps of its
+        horizon afresh; the later steps reuse the Jacobians of the previous solve's plan at the
+        same reference frames (a receding horizon shares all but one of them), and a frame new to
+        the horizon is linearised once. None: finite differences at every step of every rollout
+        (what the shipped experts were made with). Measured as above: n = 2 solves ~5x faster and
+        saved 1 of 6 where the full solves saved 6 of 6. Not in :class:`ILQRConfig`, whose fields key
+        the experts' caches."""
         self.body, self.config = body, config
+        self.nominal_jacobians = nominal_jacobians
+        self.jacobian_refresh_steps = jacobian_refresh_steps
+        self._reused: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.model = copy.deepcopy(body.model)
         self.data = mujoco.MjData(self.model)
         self.ref_qpos, self.ref_qvel, self.ref_ctrl, self.ref_act = qpos, qvel, ctrl, acts
@@ -208,7 +227,16 @@ class Tracker:
         for t, u in enumerate(controls):
             c, *_ = self._cost_terms(states[-1], u, k0 + t)
             cost += c
-            nxt, a, b = self.step(states[-1], u, linearise)
+            reuse = self.jacobian_refresh_steps is not None and t >= self.jacobian_refresh_steps and (k0 + t) in self._reused
+            if linearise and reuse:
+                nxt, _, _ = self.step(states[-1], u, False)
+                a, b = self._reused[k0 + t]
+            elif linearise and self.nominal_jacobians is not None:
+                nxt, _, _ = self.step(states[-1], u, False)
+                frame = min(k0 + t, len(self.nominal_jacobians[0]) - 1)
+                a, b = self.nominal_jacobians[0][frame], self.nominal_jacobians[1][frame]
+            else:
+                nxt, a, b = self.step(states[-1], u, linearise)
             states.append(nxt)
             a_list.append(a)
             b_list.append(b)
@@ -269,7 +297,11 @@ class Tracker:
                     break
             if not improved:
                 break
+            if self.jacobian_refresh_steps is not None:  # the new plan's states, the same Jacobians but the first steps'
+                self._reused = {k0 + t: (a_list[t], b_list[t]) for t in range(len(controls))}
             states, a_list, b_list, cost = self.rollout(state, controls, k0, True)
+        if self.jacobian_refresh_steps is not None:
+            self._reused = {k0 + t: (a_list[t], b_list[t]) for t in range(len(controls))}
         return controls, gain0, cost
 
     def _difference(self, x, y):

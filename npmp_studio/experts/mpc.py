@@ -53,6 +53,8 @@ def run_expert(
     first_state: np.ndarray | None = None,
     first_plan: np.ndarray | None = None,
     past_end: str = "hold",
+    nominal_jacobians: tuple[np.ndarray, np.ndarray] | None = None,
+    jacobian_refresh_steps: int | None = None,
 ) -> ExpertRun:
     """MPC from the clip's first frame until the episode ends or tracking fails.
 
@@ -62,14 +64,16 @@ def run_expert(
     aim at beyond the reference's last frame: ``"hold"`` that frame (the default: the plan keeps
     its length, and its last steps track a reference that stands still while the body moves on),
     ``"truncate"`` nothing (the window is cut at the last frame, so no step plans toward a
-    target the clip does not have).
+    target the clip does not have). ``nominal_jacobians`` (see :class:`Tracker`) replace the
+    solves' finite differences by an expert nominal's; ``jacobian_refresh_steps`` reuses
+    each solve's Jacobians in the next beyond its first steps (see :class:`Tracker`).
     """
     if past_end not in ("hold", "truncate"):
         raise ValueError(f"past_end must be 'hold' or 'truncate', got {past_end!r}")
     body = load_humanoid()
     qvel, _ = accelerations(body, reference.qpos, reference.dt_s)
     acts = activations(body, ctrl, act0)
-    tracker = Tracker(body, reference.qpos, qvel, ctrl, acts, config)
+    tracker = Tracker(body, reference.qpos, qvel, ctrl, acts, config, nominal_jacobians, jacobian_refresh_steps)
     env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
     env.reset(first_step)
     if first_state is None:
