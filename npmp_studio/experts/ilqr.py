@@ -70,8 +70,9 @@ class Tracker:
         nominal, indexed by reference frame, for the backward pass instead of finite differences
         at every solve: the rollouts keep the true dynamics, a solve costs a fraction of a second
         instead of seconds. Measured on the shipped decoder's one-shot runs 0.3 s past the reach
-        of the clip's time-indexed law (docs/RESULTS.md, "Re-planning"): it saved 5 of 36 there, the
-        finite-difference solves 7 of 7; far from the nominal its Jacobians are not the body's.
+        of the clip's time-indexed law (docs/RESULTS.md, "Re-planning"): it saved 5 of 37 there, the
+        finite-difference solves 12 of 12 (on the first 12); far from the nominal its Jacobians
+        are not the body's.
 
         ``jacobian_refresh_steps`` (n): each solve linearises only the first n steps of its
         horizon afresh; the later steps reuse the Jacobians of the previous solve's plan at the
