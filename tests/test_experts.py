@@ -591,3 +591,25 @@ def test_balance_cost_is_the_capture_points_horizontal_change():
         lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), FeedbackConfig(balance=-1.0), states)
     with pytest.raises(ValueError, match="needs the nominal states"):
         lqr_gains(body, np.zeros((2, 1, 1)), np.zeros((2, 1, 1)), FeedbackConfig(balance=1.0))
+
+
+def test_quality_table_cli_names_a_bad_summary_file(tmp_path, capsys):
+    import json
+
+    from npmp_studio.experts.quality import main
+
+    missing, not_json, not_records = tmp_path / "missing.json", tmp_path / "broken.json", tmp_path / "card.json"
+    not_json.write_text("{truncated")
+    not_records.write_text(json.dumps({"clips": []}))
+    for path, reason in ((missing, "no such file"), (not_json, "not JSON"), (not_records, "not an experts summary")):
+        with pytest.raises(SystemExit) as stopped:
+            main([str(path)])
+        assert stopped.value.code == 2
+        assert f"{path}: {reason}" in capsys.readouterr().err
+    record = {"clip": "c", "category": "walk", "normalized_length": 1.0, "mean_reward": 0.8,
+              "noise": {level: {"fall_rate": 0.0, "mean_reward": 0.7} for level in ("0.05", "0.1")},
+              "open_loop": {level: {"fall_rate": 1.0, "mean_reward": 0.4} for level in ("0.05", "0.1")}, "mpc_wall_s": 60.0}
+    good = tmp_path / "experts.json"
+    good.write_text(json.dumps([record]))
+    assert main([str(good)]) == 0
+    assert "All 1 experts by category (noise 0.05 / 0.1): walk 1 (whole clip 1, never falls 1 / 1" in capsys.readouterr().out

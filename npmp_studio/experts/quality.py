@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 LOCOMOTION = ("walk", "run")
@@ -83,9 +83,19 @@ def category_summary(records: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    path = Path(argv[0]) if argv else Path("assets/experts.json")
-    print(quality_markdown(json.loads(path.read_text())))
+    parser = argparse.ArgumentParser(description="The experts' table for docs/RESULTS.md.")
+    parser.add_argument("summary", nargs="?", type=Path, default=Path("assets/experts.json"),
+                        help="an experts summary (default: assets/experts.json)")
+    path = parser.parse_args(argv).summary
+    if not path.is_file():
+        parser.error(f"{path}: no such file (an experts summary from `npmp-studio experts`)")
+    try:
+        records = json.loads(path.read_text())
+    except ValueError as error:
+        parser.error(f"{path}: not JSON ({error})")
+    if not isinstance(records, list) or not all(isinstance(r, dict) and "clip" in r for r in records):
+        parser.error(f"{path}: not an experts summary (a list of records with a 'clip')")
+    print(quality_markdown(records))
     return 0
 
 
