@@ -454,6 +454,9 @@ def evaluate(
         npmp, _, meta = load_model(model)
         if not library.is_file():
             raise FileNotFoundError(f"{library}: no such library")
+        if experts != DEFAULT_EXPERTS_SUMMARY and not experts.is_file():
+            # The default may be absent (a library of the user's own clips); a named one may not.
+            raise FileNotFoundError(f"{experts}: no such experts summary")
         known = {info.name for info in ClipLibrary(library).infos()}
         unknown = sorted(set(clip) - known)
         if unknown:

@@ -47,6 +47,16 @@ def test_a_file_that_is_not_a_model_is_refused(tmp_path, capsys):
     assert f"{fake}: not a model file" in capsys.readouterr().err
 
 
+def test_eval_names_a_missing_or_malformed_experts_summary(tmp_path, capsys):
+    broken, card = tmp_path / "broken.json", tmp_path / "card.json"
+    broken.write_text("[{")
+    card.write_text(json.dumps({"clips": []}))
+    for path, message in ((tmp_path / "missing.json", "no such experts summary"),
+                          (broken, "not an experts summary"), (card, "not an experts summary")):
+        assert main(["eval", "--experts", str(path), "--clip", "deepmimic_run"]) == 2
+        assert f"{path}: {message}" in capsys.readouterr().err
+
+
 def test_a_malformed_training_config_names_the_file(tmp_path, capsys):
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"beta": 0.1, "learning_rat": 1}))

@@ -104,8 +104,15 @@ def expert_returns(experts_json: str | Path | None) -> dict[str, float]:
     """Clip -> the expert's return (mean comic reward x steps survived) without noise."""
     if experts_json is None or not Path(experts_json).is_file():
         return {}
+    try:
+        records = json.loads(Path(experts_json).read_text())
+    except ValueError as error:
+        raise ValueError(f"{experts_json}: not an experts summary ({error})") from error
+    if not isinstance(records, list) or not all(
+            isinstance(r, dict) and {"clip", "mean_reward", "normalized_length"} <= r.keys() for r in records):
+        raise ValueError(f"{experts_json}: not an experts summary (a list of records with clip, mean_reward, normalized_length)")
     returns = {}
-    for record in json.loads(Path(experts_json).read_text()):
+    for record in records:
         if record.get("working", record.get("normalized_length", 0) >= 1.0):
             returns[record["clip"]] = record["mean_reward"] * record["normalized_length"]
     return returns
