@@ -50,7 +50,7 @@ def main() -> None:
         raise SystemExit(f"app.py: {error}") from None
     try:
         run_app(args.library, model=args.model, host=args.host, port=args.port, optimise_config=optimise)
-    except LibraryError as error:
+    except (LibraryError, FileNotFoundError, ValueError) as error:  # a missing or wrong --model / --library
         raise SystemExit(f"app.py: {error}") from None
 
 

@@ -719,7 +719,11 @@ def app(library: Path | None = None, model: Path = DEFAULT_MODEL, host: str = "1
     """
     from npmp_studio.app.viewer import run_app
 
-    run_app(library=library, model=model, host=host, port=port)
+    try:
+        run_app(library=library, model=model, host=host, port=port)
+    except (FileNotFoundError, ValueError) as error:  # a missing or wrong --model / --library
+        print(f"npmp-studio app: {error}", file=sys.stderr)
+        return 2
     return 0
 
 

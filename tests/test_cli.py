@@ -98,3 +98,17 @@ def test_the_app_refuses_a_bad_optimisation_setting_before_serving():
     assert out.returncode != 0
     assert "app.py: OptimiseConfig: search_rounds must be >= 0, got -1" in out.stderr
     assert "NPMP Studio on" not in out.stdout  # nothing was served
+
+
+@pytest.mark.parametrize("flag, path, message", [
+    ("--model", "/nonexistent/model.pt", "/nonexistent/model.pt: no such model file"),
+    ("--library", "/nonexistent/refs.h5", "/nonexistent/refs.h5: no such clip library"),
+])
+def test_the_app_names_a_missing_model_or_library_before_serving(flag, path, message, capsys):
+    from npmp_studio.facade import REPO_ROOT
+
+    out = subprocess.run([sys.executable, str(REPO_ROOT / "app.py"), flag, path], capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and f"app.py: {message}" in out.stderr
+    assert "Traceback" not in out.stderr and "NPMP Studio on" not in out.stdout
+    assert main(["app", flag, path]) == 2
+    assert f"npmp-studio app: {message}" in capsys.readouterr().err
