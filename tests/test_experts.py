@@ -613,3 +613,20 @@ def test_quality_table_cli_names_a_bad_summary_file(tmp_path, capsys):
     good.write_text(json.dumps([record]))
     assert main([str(good)]) == 0
     assert "All 1 experts by category (noise 0.05 / 0.1): walk 1 (whole clip 1, never falls 1 / 1" in capsys.readouterr().out
+
+
+def test_tuning_refuses_an_unknown_clip_and_skips_one_whose_expert_does_not_track(tmp_path, capsys):
+    import json
+
+    from npmp_studio.experts.tuning import main
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
+
+    failed = [r["clip"] for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if not r.get("working", True)]
+    assert failed, "the shipped summary marks the clips whose MPC fell"
+    out = tmp_path / "tuning.json"
+    with pytest.raises(SystemExit) as stopped:
+        main(["--out", str(out), "--clips", "no_such_clip"])
+    assert stopped.value.code == 2 and "has no expert for ['no_such_clip']" in capsys.readouterr().err
+    assert main(["--out", str(out), "--clips", failed[0]]) == 0
+    assert f"skipped (their experts do not track the whole clip): ['{failed[0]}']" in capsys.readouterr().out
+    assert not out.exists()  # nothing was tuned

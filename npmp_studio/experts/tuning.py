@@ -175,8 +175,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.out is None:
         parser.error("--out is required (or --apply)")
-    records = [r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)]
-    clips = [r["clip"] for r in records] if args.clips is None else args.clips
+    by_clip = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
+    unknown = sorted(set(args.clips or ()) - set(by_clip))
+    if unknown:
+        parser.error(f"{DEFAULT_EXPERTS_SUMMARY} has no expert for {unknown}")
+    # A clip whose MPC fell has no law to tune: its few steps' fall rates would mean nothing.
+    not_working = [clip for clip in (args.clips or ()) if not by_clip[clip].get("working", True)]
+    if not_working:
+        print(f"skipped (their experts do not track the whole clip): {not_working}", flush=True)
+    clips = [clip for clip in (args.clips or list(by_clip)) if by_clip[clip].get("working", True)]
     shard, shards = (int(part) for part in args.shard.split("/"))
     done = json.loads(args.out.read_text()) if args.out.is_file() else []
     finished = {r["clip"] for r in done}
