@@ -630,3 +630,16 @@ def test_tuning_refuses_an_unknown_clip_and_skips_one_whose_expert_does_not_trac
     assert main(["--out", str(out), "--clips", failed[0]]) == 0
     assert f"skipped (their experts do not track the whole clip): ['{failed[0]}']" in capsys.readouterr().out
     assert not out.exists()  # nothing was tuned
+
+
+def test_category_means_leave_out_runs_that_do_not_track_the_whole_clip():
+    from npmp_studio.experts.quality import category_summary
+
+    def record(clip, category, length, falls):
+        return {"clip": clip, "category": category, "normalized_length": length,
+                "noise": {level: {"fall_rate": falls, "mean_reward": 0.5} for level in ("0.05", "0.1")}}
+
+    line = category_summary([record("a", "jump", 1.0, 0.6), record("b", "jump", 0.1, 0.0), record("c", "climb", 0.2, 0.0)])
+    # The truncated run's 0% would halve the jump's mean; a category with no tracking run has no mean.
+    assert "jump 2 (whole clip 1, never falls 0 / 0, mean falls 60% / 60%)" in line
+    assert "climb 1 (whole clip 0, never falls 0 / 0, no expert tracks a whole clip)" in line

@@ -69,16 +69,21 @@ def quality_markdown(records: list[dict]) -> str:
 
 def category_summary(records: list[dict]) -> str:
     """One line: per category, experts that track the whole clip, and those that never fall in
-    the 20 rollouts at noise 0.05 / 0.1, with the mean fall rates."""
+    the 20 rollouts at noise 0.05 / 0.1, with the mean fall rates of the experts that track the
+    whole clip (a truncated run's law falls in no rollout, or in all, over a few steps: noise of
+    no meaning for the category)."""
     categories = sorted({r["category"] for r in records})
     parts = []
     for category in categories:
         chosen = [r for r in records if r["category"] == category]
-        whole = sum(r["normalized_length"] >= 1.0 for r in chosen)
-        robust = [sum(r["normalized_length"] >= 1.0 and r["noise"][level]["fall_rate"] == 0.0 for r in chosen) for level in ("0.05", "0.1")]
-        falls = [sum(r["noise"][level]["fall_rate"] for r in chosen) / len(chosen) for level in ("0.05", "0.1")]
-        parts.append(f"{category} {len(chosen)} (whole clip {whole}, never falls {robust[0]} / {robust[1]}, "
-                     f"mean falls {falls[0]:.0%} / {falls[1]:.0%})")
+        tracking = [r for r in chosen if r["normalized_length"] >= 1.0]
+        robust = [sum(r["noise"][level]["fall_rate"] == 0.0 for r in tracking) for level in ("0.05", "0.1")]
+        if tracking:
+            falls = [sum(r["noise"][level]["fall_rate"] for r in tracking) / len(tracking) for level in ("0.05", "0.1")]
+            mean = f"mean falls {falls[0]:.0%} / {falls[1]:.0%}"
+        else:
+            mean = "no expert tracks a whole clip"
+        parts.append(f"{category} {len(chosen)} (whole clip {len(tracking)}, never falls {robust[0]} / {robust[1]}, {mean})")
     return f"- All {len(records)} experts by category (noise 0.05 / 0.1): " + "; ".join(parts) + "."
 
 
