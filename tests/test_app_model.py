@@ -32,7 +32,8 @@ torch.set_num_threads(1)
 
 WALK, JOG, SPIN = "deepmimic_walk", "deepmimic_jog", "deepmimic_dance_spin"
 SMALL_CLIPS = (WALK, JOG, SPIN)
-"""Short clips: WALK and JOG have working experts (a relative return), SPIN has none."""
+"""Short clips: WALK and JOG have working experts (a relative return); so has SPIN since the
+twelfth round of experts (tests that need a clip without one mark SPIN's record not working)."""
 JOB_TIMEOUT_S = 300.0  # an optimisation: relabelling rounds and the search in physics, on a slow or busy machine
 
 pytestmark = pytest.mark.skipif(
@@ -55,8 +56,8 @@ the optimised run played); what the default optimisation reaches is test_analysi
 docs/RESULTS.md's. The default took 70 s here and 300 s in the browser test on a slow machine."""
 
 
-def open_model_app(library: Path) -> StudioApp:
-    session = LatentSession(DEFAULT_MODEL, library, DEFAULT_EXPERTS_SUMMARY, DEFAULT_NOMINAL_DIR)
+def open_model_app(library: Path, experts_json: Path = DEFAULT_EXPERTS_SUMMARY) -> StudioApp:
+    session = LatentSession(DEFAULT_MODEL, library, experts_json, DEFAULT_NOMINAL_DIR)
     return StudioApp(Studio(library), model=session, port=free_port(), optimise_config=QUICK_OPTIMISE)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import os
+import shutil
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -195,6 +196,23 @@ def test_frames_are_capped_evenly_and_a_gif_is_rendered_offscreen():
 # --- the app: a tab imports, exports, shows the expert and the colours --------------------------
 
 
+def summary_with_spin_not_working(folder):
+    """The shipped experts' records with the spin's marked not working (as the stage marks a
+    clip whose MPC fell): the app must then offer no expert for it, its nominal file
+    notwithstanding."""
+    import json
+
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY
+
+    records = json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())
+    for record in records:
+        if record["clip"] == "deepmimic_dance_spin":
+            record["working"] = False
+    path = folder / "experts.json"
+    path.write_text(json.dumps(records))
+    return path
+
+
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     from test_app_model import open_model_app, write_small_library
@@ -203,7 +221,8 @@ def app(tmp_path_factory):
 
     if not (DEFAULT_MODEL.is_file() and DEFAULT_REFERENCES.is_file()):
         pytest.skip(f"needs the model {DEFAULT_MODEL} and the references {DEFAULT_REFERENCES}")
-    app = open_model_app(write_small_library(tmp_path_factory.mktemp("tools") / "small.h5")).start()
+    folder = tmp_path_factory.mktemp("tools")
+    app = open_model_app(write_small_library(folder / "small.h5"), summary_with_spin_not_working(folder)).start()
     yield app
     app.stop()
 
@@ -323,7 +342,7 @@ def test_the_expert_runs_in_physics_beside_the_npmp_and_colours_follow_the_error
     tools.colour.value = False
     assert tuple(session.scene.nodes[root].color) == own
 
-    session.pick("deepmimic_dance_spin")  # no expert for the spin
+    session.pick("deepmimic_dance_spin")  # its record not working here: no expert, its nominal notwithstanding
     assert session.wait(60.0)
     assert tools.expert.checkbox.disabled and not tools.expert.body.nodes[root].visible
 
@@ -336,6 +355,10 @@ def test_a_clip_without_gains_in_the_work_folder_fits_them_along_the_shipped_nom
     nominals = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
     if not (nominals / f"{WALK}.npz").is_file():
         pytest.skip("needs the shipped expert nominals")
+    # A nominal folder holding the walk's alone (every library clip has a shipped nominal now).
+    shipped, nominals = nominals, tmp_path / "nominals"
+    nominals.mkdir()
+    shutil.copyfile(shipped / f"{WALK}.npz", nominals / f"{WALK}.npz")
     assert has_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)
     assert not has_expert("deepmimic_dance_spin", work_dir=tmp_path, nominal_dir=nominals)
     expert, source = find_expert(WALK, work_dir=tmp_path, nominal_dir=nominals)

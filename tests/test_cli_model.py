@@ -76,8 +76,9 @@ def test_eval_writes_the_issue_layout(tmp_path):
 
 
 def test_eval_runs_on_a_freshly_imported_library_without_experts(tmp_path, small_library):
-    out = tmp_path / "eval.json"
-    assert main(["eval", "--library", str(small_library), "--experts", str(tmp_path / "none.json"), "--json", str(out)]) == 0
+    out, no_experts = tmp_path / "eval.json", tmp_path / "none.json"
+    no_experts.write_text("[]")  # an empty summary: no clip has an expert (a missing file is an error)
+    assert main(["eval", "--library", str(small_library), "--experts", str(no_experts), "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert len(result["clips"]) == 3
     for record in result["clips"]:

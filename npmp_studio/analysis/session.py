@@ -70,13 +70,21 @@ class LatentSession:
         with self._lock:
             return imitate(self.model, env, latents)
 
+    def has_working_expert(self, clip: str) -> bool:
+        """Whether the summary's record of ``clip`` tracks the whole clip: only then is its nominal a
+        demonstration to fit and its law a labeller (a record marked not working keeps the few
+        steps its MPC ran)."""
+        return clip in self.expert_returns
+
     def optimise(self, clip: str, config: OptimiseConfig = OptimiseConfig(), *,
                  should_stop: StopCheck | None = None, progress: Progress | None = None) -> dict:
         """Latent optimisation of ``clip`` (``optimise_clip``'s record); ``should_stop`` asked
         between Adam steps cancels it (OptimisationCancelled)."""
         self.check_clip(clip)
+        # A clip whose expert does not track it (a truncated nominal) is fitted to its reference.
+        nominal_dir = self.nominal_dir if self.has_working_expert(clip) else None
         with self._lock:
-            return optimise_clip(self.model, self.library_path, clip, self.nominal_dir, self.expert_returns.get(clip), config,
+            return optimise_clip(self.model, self.library_path, clip, nominal_dir, self.expert_returns.get(clip), config,
                                  should_stop=should_stop, progress=progress)
 
     @cached_property

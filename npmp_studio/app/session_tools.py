@@ -301,7 +301,8 @@ class SessionTools:
         from npmp_studio.analysis.expert_rollout import has_expert
 
         if clip not in self._experts_known:
-            self._experts_known[clip] = clip not in self.imported and has_expert(
+            working = self._model is not None and self._model.session.has_working_expert(clip)
+            self._experts_known[clip] = clip not in self.imported and working and has_expert(
                 clip, work_dir=self.config.experts_work_dir, nominal_dir=self.config.nominal_dir
             )
         return self._experts_known[clip]
