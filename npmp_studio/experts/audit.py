@@ -1,0 +1,164 @@
+"""Do the shipped expert records still describe their nominals on today's references?
+
+    python -m npmp_studio.experts.audit [--summary assets/experts.json] [--references assets/references.h5] [--nominals assets/experts]
+
+A record's ``normalized_length`` and ``mean_reward`` are those of the MPC run whose executed
+states are the clip's shipped nominal, scored against the reference as it was when the run was
+made. The summary stores no version of that reference, so a reference changed afterwards (a
+polish, a repair) leaves records, relative returns and the datasets' experts silently stale.
+This module scores each nominal's stored states against the reference as it is now (no
+simulation: the walker is placed on each stored state; only the last step, which has no frame
+to be placed at, is stepped from the one before) and names every record that no longer agrees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from npmp_studio.clips.library import ClipLibrary
+from npmp_studio.clips.trajectory import ReferenceTrajectory
+from npmp_studio.experts.nominal import load_nominal, nominal_path
+from npmp_studio.sim.env import TrackingEnv
+from npmp_studio.sim.reference import ReferenceFeatures
+
+REWARD_TOLERANCE = 5e-4
+"""Records round the mean reward to 1e-4 and nominals store float32 states; on the shipped
+library every working record agrees to < 1e-4 (docs/RESULTS.md), a changed reference by far more."""
+
+
+@dataclass(frozen=True)
+class NominalScore:
+    rewards: np.ndarray
+    """(S,) the comic reward after each of the nominal's steps, against the reference."""
+    termination_errors: np.ndarray
+    clip_steps: int
+    """The clip's control steps (an episode's length)."""
+
+    @property
+    def normalized_length(self) -> float:
+        """Nominal steps / the clip's control steps."""
+        return len(self.rewards) / self.clip_steps
+
+    @property
+    def mean_reward(self) -> float:
+        return float(np.mean(self.rewards)) if len(self.rewards) else 0.0
+
+
+@dataclass(frozen=True)
+class RecordCheck:
+    clip: str
+    recorded_reward: float
+    rescored_reward: float
+    recorded_length: float
+    rescored_length: float
+    max_termination_error: float
+    problem: str
+    """Empty when the record agrees with its nominal on today's reference."""
+
+
+def score_nominal(reference: ReferenceTrajectory, states: np.ndarray, controls: np.ndarray) -> NominalScore:
+    """The rewards the nominal ``states`` ((S + 1, nq + nv + nu)) earn against ``reference``,
+    as the MPC run that executed them scored them (reward after each step, at the next frame)."""
+    env = TrackingEnv(ReferenceFeatures.from_trajectory(reference))
+    nq, nv = env.model.nq, env.model.nv
+    steps = min(len(controls), env.last_step)
+    rewards, errors = [], []
+    for t in range(1, steps + 1):
+        if t < env.last_step:
+            state = states[t].astype(float)
+            env.place(state[:nq], state[nq:nq + nv], state[nq + nv:], t, controls[t - 1].astype(float))
+            terms = env.reward_terms()
+        else:  # the clip's last frame has no step to be placed at: step there from the one before
+            state = states[t - 1].astype(float)
+            previous = controls[t - 2] if t >= 2 else controls[t - 1]
+            env.place(state[:nq], state[nq:nq + nv], state[nq + nv:], t - 1, previous.astype(float))
+            terms = env.step(controls[t - 1].astype(float)).terms
+        rewards.append(terms.reward)
+        errors.append(terms.termination_error)
+    return NominalScore(np.array(rewards), np.array(errors), env.last_step)
+
+
+def check_record(record: dict, reference: ReferenceTrajectory, states: np.ndarray, controls: np.ndarray) -> RecordCheck:
+    """Compare one record with its nominal scored on ``reference``. A working record must agree
+    in length and mean reward; a truncated run (not working) in length only, since its record's
+    mean also counts the reward of the step that terminated, which the nominal does not keep."""
+    score = score_nominal(reference, states, controls)
+    problems = []
+    if abs(score.normalized_length - record["normalized_length"]) > 1.0 / score.clip_steps:
+        problems.append(f"normalised length {record['normalized_length']:.4f} recorded, the nominal covers {score.normalized_length:.4f}")
+    if record.get("working", record["normalized_length"] >= 1.0):
+        if abs(score.mean_reward - record["mean_reward"]) > REWARD_TOLERANCE:
+            problems.append(f"mean reward {record['mean_reward']:.4f} recorded, {score.mean_reward:.4f} on today's reference")
+        if score.termination_errors.size and score.termination_errors.max() > 0.3:
+            problems.append(f"the nominal passes dm_control's termination threshold (error {score.termination_errors.max():.3f} > 0.3)")
+    if record.get("category") not in (None, reference.info.category):
+        problems.append(f"category {record['category']!r} recorded, the library says {reference.info.category!r}")
+    return RecordCheck(record["clip"], record["mean_reward"], score.mean_reward, record["normalized_length"],
+                       score.normalized_length, float(score.termination_errors.max(initial=0.0)), "; ".join(problems))
+
+
+def audit(records: list[dict], references_path: Path, nominal_dir: Path) -> list[RecordCheck]:
+    """Every record checked; a record whose clip is not in the library or has no nominal file is
+    a problem of its own (named), not skipped."""
+    library = ClipLibrary(references_path)
+    names = set(library.names())
+    checks = []
+    for record in records:
+        clip = record["clip"]
+        if clip not in names:
+            checks.append(RecordCheck(clip, record["mean_reward"], float("nan"), record["normalized_length"], float("nan"),
+                                      float("nan"), f"not a clip of {references_path}"))
+            continue
+        if not nominal_path(nominal_dir, clip).is_file():
+            checks.append(RecordCheck(clip, record["mean_reward"], float("nan"), record["normalized_length"], float("nan"),
+                                      float("nan"), f"no nominal {nominal_path(nominal_dir, clip)}"))
+            continue
+        states, controls = load_nominal(nominal_dir, clip)
+        checks.append(check_record(record, library.load(clip), states, controls))
+    return checks
+
+
+def _load_summary(parser: argparse.ArgumentParser, path: Path) -> list[dict]:
+    if not path.is_file():
+        parser.error(f"{path}: no such file (an experts summary from `npmp-studio experts`)")
+    try:
+        records = json.loads(path.read_text())
+    except ValueError as error:
+        parser.error(f"{path}: not JSON ({error})")
+    if not isinstance(records, list) or not all(isinstance(r, dict) and {"clip", "mean_reward", "normalized_length"} <= r.keys()
+                                                for r in records):
+        parser.error(f"{path}: not an experts summary (a list of records with clip, mean_reward, normalized_length)")
+    return records
+
+
+def main(argv: list[str] | None = None) -> int:
+    from npmp_studio.facade import DEFAULT_EXPERT_NOMINALS, DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
+
+    parser = argparse.ArgumentParser(description="Check that the expert records agree with their nominals on today's references.")
+    parser.add_argument("--summary", type=Path, default=DEFAULT_EXPERTS_SUMMARY)
+    parser.add_argument("--references", type=Path, default=DEFAULT_REFERENCES)
+    parser.add_argument("--nominals", type=Path, default=DEFAULT_EXPERT_NOMINALS)
+    args = parser.parse_args(argv)
+    records = _load_summary(parser, args.summary)
+    if not args.references.is_file():
+        parser.error(f"{args.references}: no such file (a references library)")
+    if not args.nominals.is_dir():
+        parser.error(f"{args.nominals}: no such folder (the experts' nominals)")
+    checks = audit(records, args.references, args.nominals)
+    stale = [c for c in checks if c.problem]
+    working = {r["clip"] for r in records if r.get("working", r["normalized_length"] >= 1.0)}
+    worst = max((abs(c.rescored_reward - c.recorded_reward) for c in checks if not c.problem and c.clip in working), default=0.0)
+    print(f"{len(checks) - len(stale)} of {len(checks)} records agree with their nominals on {args.references} "
+          f"(largest mean-reward difference of a working one {worst:.5f})")
+    for check in stale:
+        print(f"  {check.clip}: {check.problem}")
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
