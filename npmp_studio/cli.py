@@ -79,6 +79,7 @@ def references(
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
+    keypoint_polish: bool = False,
     first_from: Path | None = None,
     merge: bool = False,
 ) -> int:
@@ -108,6 +109,11 @@ def references(
         minimax_rounds: After the polish, on a clip still within twice the targets: this many
             rounds of a polish aimed at the worst frame (each raises the weight of the frames
             and joints still over 110% of their limit tenfold); 0: off.
+        keypoint_polish: On a clip that meets the force and torque targets but whose keypoint
+            error against the mocap rose by more than 1 cm: optimise again from the kept result
+            with the keypoints weighed up 4x, then 16x, and keep the first that meets all three
+            (off by default: it changes those clips' references, so experts made before no longer
+            match them).
         first_from: A references library an earlier run wrote (e.g. assets/references.h5):
             each clip's first try is its stored reference, measured again, and only the clips
             that miss the targets are optimised again; the others stay exactly as stored, so
@@ -118,7 +124,7 @@ def references(
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import ContactConfig
-    from npmp_studio.references.stage import POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
+    from npmp_studio.references.stage import KEYPOINT_POLISH, POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
@@ -133,6 +139,7 @@ def references(
     try:
         config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
                                  polish_optimise=POLISH_OPTIMISE if polish else (), minimax_rounds=minimax_rounds,
+                                 keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
                                  contacts=ContactConfig(floating_support_m=floating_support))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)

@@ -66,3 +66,23 @@ def test_cli_names_missing_files_and_records_without_a_nominal(tmp_path, capsys)
     assert audit.main(["--summary", str(summary), "--nominals", str(empty)]) == 1
     out = capsys.readouterr().out
     assert "0 of 2 records agree" in out and "no nominal" in out and "no_such_clip: not a clip of" in out
+
+
+def test_remeasuring_a_record_on_an_unchanged_reference_reproduces_it(tmp_path, capsys):
+    # The record was measured on the stage's float64 run; the law the app and datasets use is
+    # fitted along the shipped float16/float32 nominal: on this walk every number agrees.
+    clip = "amc_walk_1"
+    record = next(r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r["clip"] == clip)
+    summary = tmp_path / "experts.json"
+    summary.write_text(json.dumps([record]))
+    with pytest.raises(SystemExit):
+        audit.main(["--summary", str(summary), "--remeasure", clip])  # no --reason
+    with pytest.raises(SystemExit):
+        audit.main(["--summary", str(summary), "--remeasure", "cmu_007_01", "--reason", "test"])  # no such record
+    assert "no record in" in capsys.readouterr().err
+    assert audit.main(["--summary", str(summary), "--remeasure", clip, "--reason", "test"]) == 0
+    (new,) = json.loads(summary.read_text())
+    assert new["remeasured"] == {"reason": "test", "before": {key: record[key] for key in
+                                 ("normalized_length", "mean_reward", "noise", "open_loop", "working")}}
+    assert {key: new[key] for key in new if key != "remeasured"} == record
+    assert "remeasured amc_walk_1: mean reward 0.8451 -> 0.8451" in capsys.readouterr().out

@@ -77,8 +77,11 @@ def quality_markdown(reports: dict[str, dict]) -> str:
         f"{float(np.median([r['keypoint_displacement_cm_mean'] for r in reports.values()])):.2f} cm.",
         f"- Not meeting force and torque: {', '.join(failures) if failures else 'none'}",
     ]
-    if any("optimiser_tries" in r for r in reports.values()):
-        retried = sorted(name for name, r in reports.items() if "optimiser_tries" in r)
+    def force_torque_tries(r: dict) -> list[dict]:
+        return [t for t in r.get("optimiser_tries", []) if "keypoint_polish_try" not in t]
+
+    if any(len(force_torque_tries(r)) > 1 for r in reports.values()):
+        retried = sorted(name for name, r in reports.items() if len(force_torque_tries(r)) > 1)
         kept = [name for name in retried if reports[name].get("optimiser_try", 0) > 0]
         summary.append(f"- Retried optimisation (after a miss): {len(retried)} clips; the retry met both targets and was "
                        f"kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
@@ -92,6 +95,14 @@ def quality_markdown(reports: dict[str, dict]) -> str:
             kept = [f"{name} (round {reports[name]['minimax_round']})" for name in minimaxed if reports[name].get("minimax_round")]
             summary.append(f"- Minimax polish (the frames still over the limit weighed up round by round): {len(minimaxed)} "
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
+    keypoint_polished = sorted(name for name, r in reports.items()
+                               if any("keypoint_polish_try" in t for t in r.get("optimiser_tries", [])))
+    if keypoint_polished:
+        kept = [f"{name} (try {reports[name]['keypoint_polish_try']})" for name in keypoint_polished
+                if reports[name].get("keypoint_polish_try")]
+        summary.append(f"- Keypoint polish (meeting force and torque, keypoints risen > {KEYPOINT_RISE_TARGET_CM} cm: fitted again "
+                       f"with the keypoints weighed up): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
+                       + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
     grounded = sorted(f"{name} ({r['floating_support_m']:g} m)" for name, r in reports.items() if "floating_support_m" in r)
@@ -115,7 +126,9 @@ def _iterations_text(report: dict) -> str:
     kept, polish = report.get("optimiser_try", 0), report.get("polish_try")
     text = f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
     minimax = report.get("minimax_round")
-    return text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
+    keypoint = report.get("keypoint_polish_try")
+    return (text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
+            + (f" (keypoint polish {keypoint})" if keypoint else ""))
 
 
 def _error_text(report: dict) -> str:

@@ -39,7 +39,7 @@ from npmp_studio.references.contacts import (
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
 from npmp_studio.references.optimise import OptimiseConfig, optimise
-from npmp_studio.references.quality import FORCE_TARGET_N, TORQUE_RATIO_TARGET
+from npmp_studio.references.quality import FORCE_TARGET_N, KEYPOINT_RISE_TARGET_CM, TORQUE_RATIO_TARGET, keypoint_rise_cm
 from npmp_studio.references.repair import (
     RepairConfig,
     flight_acceleration_error,
@@ -78,6 +78,16 @@ of the actuator's limit (a margin under the 1.2 target)."""
 MINIMAX_GROWTH = 10.0
 """...by this factor each round, so a joint that stays over its limit weighs ever more."""
 
+KEYPOINT_POLISH = (
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.01),
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.005),
+)
+"""Tried, in turn, from the kept result, on a clip that meets the force and torque targets but
+whose keypoints moved more than ``KEYPOINT_RISE_TARGET_CM`` further from the mocap: the same
+fit with the keypoint unit halved, then quartered (4x, 16x the weight). The repair's stance
+and smoothness rows pull the keypoints 1-2 cm off the mocap and the fit at 2 cm a unit leaves
+much of that where the residual has room to spare (docs/RESULTS.md, "The keypoint polish")."""
+
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
 the mocap is rejected, and the repaired one kept."""
@@ -99,6 +109,11 @@ class ReferenceConfig:
     """After the polish, on a clip within ``POLISH_MAX_MISS`` that still misses: rounds of the
     minimax polish (``_polish_minimax``), each weighing up the frames and joints the target
     still finds over the limit (0: off, what the shipped library was built with)."""
+    keypoint_polish: tuple[OptimiseConfig, ...] = ()
+    """Optimiser settings tried in turn, from the kept result, on a clip that meets the force and
+    torque targets with its keypoint error against the mocap risen by more than
+    ``KEYPOINT_RISE_TARGET_CM``; the first that meets all three is kept (``()``: off, what the
+    shipped library was first built with; ``KEYPOINT_POLISH`` with ``--keypoint-polish``)."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -121,6 +136,8 @@ class ReferenceConfig:
             del settings["minimax_rounds"]  # off: what the stage did before it existed
         else:
             settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
+        if not settings["keypoint_polish"]:
+            del settings["keypoint_polish"]  # off: what the stage did before it existed
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -243,6 +260,18 @@ def _best_at_speed(
                     best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
                                                                "minimax_round": round_index})
                     break
+    if config.keypoint_polish and target_miss(best.report) <= 1.0 and keypoint_rise_cm(best.report) > KEYPOINT_RISE_TARGET_CM:
+        kept = best
+        for index, settings in enumerate(config.keypoint_polish, start=1):
+            result = _polish(body, clip, kept, config, settings)
+            rise = keypoint_rise_cm(result.report)
+            tries.append({"keypoint_polish_try": index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                          "max_torque_ratio": result.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3)})
+            if target_miss(result.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM:
+                carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "minimax_round") if key in kept.report}
+                best = dataclasses.replace(result, report={**result.report, "optimiser_try": 0, **carried,
+                                                           "keypoint_polish_try": index})
+                break
     if len(tries) > 1:
         best.report["optimiser_tries"] = tries
     return best
@@ -383,7 +412,8 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
     stored, extras, notes = _stored_reference(path, name, clip)
     labels = extras["contacts"].astype(bool)
     report = {k: v for k, v in notes.items()
-              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try", "minimax_round")}
+              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try", "minimax_round",
+                         "keypoint_polish_try")}
     clipped = notes["after"].get("feedforward_clipped_share")
     report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
     report["first_try_from"] = path.name
