@@ -249,7 +249,6 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
 
 
 def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_the_targets(shipped, tmp_path):
-    from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.facade import DEFAULT_REFERENCES
     from npmp_studio.references.quality import keypoint_rise_cm, passes, quality_markdown
     from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
@@ -257,21 +256,21 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
     off = ReferenceConfig(retry_optimise=(), polish_optimise=())
     on = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[:1])
     assert off.digest() == ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=()).digest() != on.digest()
-    # cmu_005_12_s0 as shipped: 4 N, 1.01x, keypoints 1.31 cm further from the mocap than the retarget
-    # (the repair's stance rows); deepmimic_run misses force and torque: never keypoint-polished.
-    names = ["cmu_005_12_s0", "deepmimic_run"]
-    stored = {name: ClipLibrary(DEFAULT_REFERENCES).load(name).info.report.notes["references"] for name in names}
-    assert passes(stored["cmu_005_12_s0"]) == (True, True, False) and not all(passes(stored["deepmimic_run"])[:2])
-    reports = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work", names=names,
-                               config=on, progress=False, first_from=DEFAULT_REFERENCES)
+    # cmu_005_12_s0 from the clip library: the first optimisation meets force and torque (4 N,
+    # 1.01x) with its keypoints 1.31 cm further from the mocap than the retarget (the repair's
+    # stance rows), and the first keypoint polish brings them within 1 cm.
+    reports = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work",
+                               names=["cmu_005_12_s0"], config=on, progress=False)
     polished = reports["cmu_005_12_s0"]
-    assert polished["keypoint_polish_try"] == 1 and passes(polished) == (True, True, True)
-    assert keypoint_rise_cm(polished) < keypoint_rise_cm(stored["cmu_005_12_s0"])
-    tries = polished["optimiser_tries"]
-    assert [t.get("keypoint_polish_try") for t in tries] == [None, 1]
-    assert tries[1]["keypoint_rise_cm"] == pytest.approx(keypoint_rise_cm(polished), abs=1e-3)
-    assert "keypoint_polish_try" not in reports["deepmimic_run"] and "optimiser_tries" not in reports["deepmimic_run"]
-    table = quality_markdown(reports)
+    first, tried = polished["optimiser_tries"]
+    assert "keypoint_polish_try" not in first and first["residual_force_mean_n"] <= 50 and first["max_torque_ratio"] <= 1.2
+    assert polished["keypoint_polish_try"] == tried["keypoint_polish_try"] == 1 and passes(polished) == (True, True, True)
+    assert tried["keypoint_rise_cm"] == pytest.approx(keypoint_rise_cm(polished), abs=1e-3) and tried["keypoint_rise_cm"] < 1.0
+    # deepmimic_run as shipped misses force and torque: never keypoint-polished.
+    missing = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_run"],
+                               config=on, progress=False, first_from=DEFAULT_REFERENCES)["deepmimic_run"]
+    assert not all(passes(missing)[:2]) and "optimiser_tries" not in missing
+    table = quality_markdown({**reports, "deepmimic_run": missing})
     assert "- Keypoint polish (meeting force and torque, keypoints risen > 1.0 cm" in table
     assert "1 clips; met all three and kept on 1: cmu_005_12_s0 (try 1)" in table and "(keypoint polish 1)" in table
     assert "- Retried optimisation" not in table  # a keypoint polish is not a retry
