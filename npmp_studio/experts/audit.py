@@ -29,6 +29,7 @@ import numpy as np
 from npmp_studio.clips.library import ClipLibrary
 from npmp_studio.clips.trajectory import ReferenceTrajectory
 from npmp_studio.experts.nominal import load_nominal, nominal_path
+from npmp_studio.experts.quality import load_summary
 from npmp_studio.sim.env import TrackingEnv
 from npmp_studio.sim.reference import ReferenceFeatures
 
@@ -176,19 +177,6 @@ def remeasured_record(record: dict, reference: ReferenceTrajectory, nominal_dir:
     return new
 
 
-def _load_summary(parser: argparse.ArgumentParser, path: Path) -> list[dict]:
-    if not path.is_file():
-        parser.error(f"{path}: no such file (an experts summary from `npmp-studio experts`)")
-    try:
-        records = json.loads(path.read_text())
-    except ValueError as error:
-        parser.error(f"{path}: not JSON ({error})")
-    if not isinstance(records, list) or not all(isinstance(r, dict) and {"clip", "mean_reward", "normalized_length"} <= r.keys()
-                                                for r in records):
-        parser.error(f"{path}: not an experts summary (a list of records with clip, mean_reward, normalized_length)")
-    return records
-
-
 def main(argv: list[str] | None = None) -> int:
     from npmp_studio.facade import DEFAULT_EXPERT_NOMINALS, DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
 
@@ -209,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError
     except ValueError:
         parser.error(f"--shard {args.shard!r}: expected K/N with 0 <= K < N, e.g. 0/2")
-    records = _load_summary(parser, args.summary)
+    records = load_summary(parser, args.summary, ("clip", "mean_reward", "normalized_length"))
     if not args.references.is_file():
         parser.error(f"{args.references}: no such file (a references library)")
     if not args.nominals.is_dir():

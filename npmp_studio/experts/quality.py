@@ -87,19 +87,24 @@ def category_summary(records: list[dict]) -> str:
     return f"- All {len(records)} experts by category (noise 0.05 / 0.1): " + "; ".join(parts) + "."
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="The experts' table for docs/RESULTS.md.")
-    parser.add_argument("summary", nargs="?", type=Path, default=Path("assets/experts.json"),
-                        help="an experts summary (default: assets/experts.json)")
-    path = parser.parse_args(argv).summary
+def load_summary(parser: argparse.ArgumentParser, path: Path, required: tuple[str, ...] = ("clip",)) -> list[dict]:
+    """An experts summary's records, or the parser's error naming ``path`` and what is wrong."""
     if not path.is_file():
         parser.error(f"{path}: no such file (an experts summary from `npmp-studio experts`)")
     try:
         records = json.loads(path.read_text())
     except ValueError as error:
         parser.error(f"{path}: not JSON ({error})")
-    if not isinstance(records, list) or not all(isinstance(r, dict) and "clip" in r for r in records):
-        parser.error(f"{path}: not an experts summary (a list of records with a 'clip')")
+    if not isinstance(records, list) or not all(isinstance(r, dict) and set(required) <= r.keys() for r in records):
+        parser.error(f"{path}: not an experts summary (a list of records with {', '.join(repr(k) for k in required)})")
+    return records
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="The experts' table for docs/RESULTS.md.")
+    parser.add_argument("summary", nargs="?", type=Path, default=Path("assets/experts.json"),
+                        help="an experts summary (default: assets/experts.json)")
+    records = load_summary(parser, parser.parse_args(argv).summary)
     print(quality_markdown(records))
     return 0
 
