@@ -162,6 +162,7 @@ def experts(
     work_dir: Path = DEFAULT_REFERENCES_WORK.parent / "experts",
     ray: str | None = None,
     candidates: bool = True,
+    replace_kept: bool = False,
 ) -> int:
     """Tracking experts (iLQR MPC, TVLQR feedback, noise evaluation) for clips of the
     references library; resumable; writes assets/experts.json and assets/experts/<clip>.npz.
@@ -178,9 +179,12 @@ def experts(
             or ``local``); the work folder must be on a file system the cluster shares.
         candidates: Try other MPC settings for falling clips (``--no-candidates``: the main
             settings only).
+        replace_kept: Also rebuild clips whose shipped expert was kept over a newer run of the
+            work folder (their records marked ``remeasured`` by ``experts.audit``); without it,
+            asking for such a clip is an error.
     """
     from npmp_studio.clips.library import ClipLibrary
-    from npmp_studio.experts.stage import ExpertConfig, build_experts
+    from npmp_studio.experts.stage import ExpertConfig, build_experts, kept_over_work_runs
 
     if workers < 1:
         print("npmp-studio experts: --workers must be at least 1", file=sys.stderr)
@@ -193,9 +197,15 @@ def experts(
         return 2
     assets = DEFAULT_REFERENCES.parent
     try:
+        if not clip and not replace_kept:
+            # A run over categories leaves the kept experts alone; asked for by name they are an error.
+            kept = kept_over_work_runs(assets / "experts.json", names)
+            if kept:
+                print(f"npmp-studio experts: leaving {', '.join(kept)} as shipped (kept over newer runs; --replace-kept rebuilds them)")
+                names = [name for name in names if name not in kept]
         config = ExpertConfig() if candidates else ExpertConfig(candidates=())
         records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names,
-                                config=config, workers=workers, ray_address=ray)
+                                config=config, workers=workers, ray_address=ray, replace_kept=replace_kept)
     except RuntimeError as error:
         print(f"npmp-studio experts: {error}", file=sys.stderr)
         return 2

@@ -643,3 +643,25 @@ def test_category_means_leave_out_runs_that_do_not_track_the_whole_clip():
     # The truncated run's 0% would halve the jump's mean; a category with no tracking run has no mean.
     assert "jump 2 (whole clip 1, never falls 0 / 0, mean falls 60% / 60%)" in line
     assert "climb 1 (whole clip 0, never falls 0 / 0, no expert tracks a whole clip)" in line
+
+
+def test_expert_stage_refuses_to_replace_an_expert_kept_over_a_newer_run(tmp_path):
+    require_data()
+    import json
+
+    from npmp_studio.experts.stage import build_experts, kept_over_work_runs
+    from npmp_studio.facade import DEFAULT_REFERENCES
+
+    # The shipped summary marks the experts kept over newer MPC runs (audit --remeasure).
+    shipped = DEFAULT_REFERENCES.parent / "experts.json"
+    assert "deepmimic_zombie_walk" in kept_over_work_runs(shipped, ["deepmimic_zombie_walk", "deepmimic_walk"])
+    assert kept_over_work_runs(shipped, ["deepmimic_walk"]) == []
+    summary = tmp_path / "experts.json"
+    kept = {"clip": "deepmimic_jog", "remeasured": {"reason": "test", "before": {}}}
+    summary.write_text(json.dumps([kept]))
+    work = tmp_path / "work"
+    with pytest.raises(RuntimeError, match=r"deepmimic_jog.*--replace-kept"):
+        build_experts(DEFAULT_REFERENCES, summary, tmp_path / "nominal", work_dir=work, names=["deepmimic_jog"], progress=False)
+    # Refused before any work: nothing written, the summary as it was.
+    assert not work.exists() and not (tmp_path / "nominal").exists()
+    assert json.loads(summary.read_text()) == [kept]

@@ -261,13 +261,18 @@ def build_experts(
     workers: int = 1,
     progress: bool = True,
     ray_address: str | None = None,
+    replace_kept: bool = False,
 ) -> list[dict]:
     """Experts for ``names`` (stages already in ``work_dir`` are reused); writes their records
     and nominals, and those of clips an earlier run of ``work_dir`` did that the summary lacks.
     The other records already in ``summary_path`` (e.g. the shipped experts, made in a work
     folder of another machine, or tuned since) are kept as they are, unless their clip left
     the library.
-    ``ray_address``: run the clips as tasks on a Ray cluster instead of local worker processes."""
+    ``ray_address``: run the clips as tasks on a Ray cluster instead of local worker processes.
+    ``replace_kept``: also rewrite clips whose shipped expert was kept over this work folder's
+    run (records marked ``remeasured``); without it such a clip among ``names`` is an error."""
+    if not replace_kept:
+        _check_kept_over_runs(summary_path, names)
     work_dir = Path(work_dir)
     main = config.for_candidate(config.mpc)
     done = _run_stages(library_path, names, work_dir, main, workers, progress, ray_address)
@@ -332,10 +337,8 @@ def build_experts(
     return records
 
 
-def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[str]) -> list[dict]:
-    """The records of ``summary_path`` that a new summary keeps: clips not in ``done`` (the
-    clips being rewritten) and still in the library. (Whether such a clip's reference changed since its expert was made
-    is not known here: the summary records no reference; rerun its expert if it did.)"""
+def _summary_records(summary_path: str | Path) -> list[dict]:
+    """The records of an experts summary ([] when there is none yet)."""
     path = Path(summary_path)
     if not path.is_file():
         return []
@@ -345,8 +348,33 @@ def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[
         raise RuntimeError(f"{path}: not an experts summary ({error}); move it away to start a new one") from error
     if not isinstance(existing, list) or not all(isinstance(r, dict) and "clip" in r for r in existing):
         raise RuntimeError(f"{path}: not an experts summary (a list of records with a 'clip'); move it away to start a new one")
+    return existing
+
+
+def _kept_records(summary_path: str | Path, library_path: str | Path, done: set[str]) -> list[dict]:
+    """The records of ``summary_path`` that a new summary keeps: clips not in ``done`` (the
+    clips being rewritten) and still in the library. (Whether such a clip's reference changed since its expert was made
+    is not known here: the summary records no reference; rerun its expert if it did.)"""
     in_library = set(ClipLibrary(library_path).names())
-    return [record for record in existing if record["clip"] not in done and record["clip"] in in_library]
+    return [record for record in _summary_records(summary_path) if record["clip"] not in done and record["clip"] in in_library]
+
+
+def kept_over_work_runs(summary_path: str | Path, names: list[str]) -> list[str]:
+    """The clips of ``names`` whose expert in the summary was kept, on purpose, over a newer run
+    of the work folder (``experts.audit --remeasure`` marks such a record ``remeasured``)."""
+    requested = set(names)
+    return sorted(r["clip"] for r in _summary_records(summary_path) if r["clip"] in requested and "remeasured" in r)
+
+
+def _check_kept_over_runs(summary_path: str | Path, names: list[str]) -> None:
+    """Refuses to rewrite a kept expert: rewriting it would put the work folder's rejected run
+    in its place without a word."""
+    kept = kept_over_work_runs(summary_path, names)
+    if kept:
+        raise RuntimeError(
+            f"{summary_path}: the experts of {', '.join(kept)} were kept over the work folder's newer runs "
+            f"(their records are marked 'remeasured'); rebuilding would replace them with those runs. "
+            f"Leave them out (--clip), or pass --replace-kept to replace them")
 
 
 def _selection_key(path: Path) -> str | None:
