@@ -216,6 +216,7 @@ def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(s
 def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(shipped, tmp_path):
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import ReferenceConfig, build_references
 
     names = ["deepmimic_walk", "cmu_002_01"]
@@ -233,6 +234,14 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
         assert report["first_try_from"] == DEFAULT_REFERENCES.name and report["optimiser_try"] == 0
         assert report["before"]["residual_force_mean_n"] > report["after"]["residual_force_mean_n"]
         assert report["keypoint_error_vs_mocap_cm_after"] == old["keypoint_error_vs_mocap_cm_after"]
+    # How the stored references were made stays in their reports and in the table: cmu_002_01
+    # is a keypoint polish of the shipped build, deepmimic_walk its first try.
+    assert reports["cmu_002_01"]["earlier_build"]["keypoint_polish_try"] == 1
+    assert reports["cmu_002_01"]["earlier_build"]["optimiser_tries"] == stored.load("cmu_002_01").info.report.notes["references"]["optimiser_tries"]
+    assert "keypoint_polish_try" not in reports["cmu_002_01"] and "earlier_build" not in reports["deepmimic_walk"] or \
+        "keypoint_polish_try" not in reports["deepmimic_walk"]["earlier_build"]
+    table = quality_markdown(reports)
+    assert "met all three and kept on 1: cmu_002_01 (try 1)" in table and "(keypoint polish 1)" in table
     # Cached by the stored reference: a second run reads it back.
     stamps = {p.name: p.stat().st_mtime_ns for p in work.glob("*.npz")}
     assert len(stamps) == 2
@@ -273,7 +282,9 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
     table = quality_markdown({**reports, "deepmimic_run": missing})
     assert "- Keypoint polish (meeting force and torque, keypoints risen > 1.0 cm" in table
     assert "1 clips; met all three and kept on 1: cmu_005_12_s0 (try 1)" in table and "(keypoint polish 1)" in table
-    assert "- Retried optimisation" not in table  # a keypoint polish is not a retry
+    assert "- Retried optimisation" not in quality_markdown(reports)  # a keypoint polish is not a retry
+    # deepmimic_run's shipped build retried and polished it: counted from its earlier build.
+    assert "- Retried optimisation (after a miss): 1 clips" in table and "- Polished (a near miss" in table
 
 
 def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shipped, tmp_path):

@@ -77,29 +77,32 @@ def quality_markdown(reports: dict[str, dict]) -> str:
         f"{float(np.median([r['keypoint_displacement_cm_mean'] for r in reports.values()])):.2f} cm.",
         f"- Not meeting force and torque: {', '.join(failures) if failures else 'none'}",
     ]
-    def force_torque_tries(r: dict) -> list[dict]:
-        return [t for t in r.get("optimiser_tries", []) if "keypoint_polish_try" not in t]
+    def force_torque_tries(r: dict) -> list[list[dict]]:
+        return [[t for t in b.get("optimiser_tries", []) if "keypoint_polish_try" not in t] for b in _builds(r)]
 
-    if any(len(force_torque_tries(r)) > 1 for r in reports.values()):
-        retried = sorted(name for name, r in reports.items() if len(force_torque_tries(r)) > 1)
-        kept = [name for name in retried if reports[name].get("optimiser_try", 0) > 0]
+    def tried(r: dict, key: str) -> bool:
+        return any(key in t for b in _builds(r) for t in b.get("optimiser_tries", []))
+
+    if any(len(tries) > 1 for r in reports.values() for tries in force_torque_tries(r)):
+        retried = sorted(name for name, r in reports.items() if any(len(tries) > 1 for tries in force_torque_tries(r)))
+        kept = [name for name in retried if _mark(reports[name], "optimiser_try")]
         summary.append(f"- Retried optimisation (after a miss): {len(retried)} clips; the retry met both targets and was "
                        f"kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
-        polished = [name for name in retried if any("polish_try" in t for t in reports[name]["optimiser_tries"])]
+        polished = [name for name in retried if tried(reports[name], "polish_try")]
         if polished:
-            kept = [name for name in polished if reports[name].get("polish_try")]
+            kept = [name for name in polished if _mark(reports[name], "polish_try")]
             summary.append(f"- Polished (a near miss after the retries, optimised again from its result): {len(polished)} "
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
-        minimaxed = [name for name in retried if any("minimax_round" in t for t in reports[name]["optimiser_tries"])]
+        minimaxed = [name for name in retried if tried(reports[name], "minimax_round")]
         if minimaxed:
-            kept = [f"{name} (round {reports[name]['minimax_round']})" for name in minimaxed if reports[name].get("minimax_round")]
+            kept = [f"{name} (round {_mark(reports[name], 'minimax_round')})" for name in minimaxed
+                    if _mark(reports[name], "minimax_round")]
             summary.append(f"- Minimax polish (the frames still over the limit weighed up round by round): {len(minimaxed)} "
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
-    keypoint_polished = sorted(name for name, r in reports.items()
-                               if any("keypoint_polish_try" in t for t in r.get("optimiser_tries", [])))
+    keypoint_polished = sorted(name for name, r in reports.items() if tried(r, "keypoint_polish_try"))
     if keypoint_polished:
-        kept = [f"{name} (try {reports[name]['keypoint_polish_try']})" for name in keypoint_polished
-                if reports[name].get("keypoint_polish_try")]
+        kept = [f"{name} (try {_mark(reports[name], 'keypoint_polish_try')})" for name in keypoint_polished
+                if _mark(reports[name], "keypoint_polish_try")]
         summary.append(f"- Keypoint polish (meeting force and torque, keypoints risen > {KEYPOINT_RISE_TARGET_CM} cm: fitted again "
                        f"with the keypoints weighed up): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
                        + (f": {', '.join(kept)}" if kept else ""))
@@ -121,12 +124,26 @@ def _scale_text(report: dict) -> str:
     return f"{kept} (tried {tried})"
 
 
+def _builds(report: dict):
+    """A reference's report, then those of the earlier builds it started from (``first_from``:
+    the stage's ``earlier_build``), newest first."""
+    while report:
+        yield report
+        report = report.get("earlier_build")
+
+
+def _mark(report: dict, key: str):
+    """Which retry, polish or round the kept reference is (``key``), in whichever build made it; None if none."""
+    return next((b[key] for b in _builds(report) if b.get(key)), None)
+
+
 def _iterations_text(report: dict) -> str:
-    """The kept optimisation's iterations, and which retry or polish it was if not the first."""
-    kept, polish = report.get("optimiser_try", 0), report.get("polish_try")
+    """The kept optimisation's iterations, and which retry or polish it was if not the first
+    (in this build or in the earlier one it started from)."""
+    kept, polish = _mark(report, "optimiser_try"), _mark(report, "polish_try")
     text = f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
-    minimax = report.get("minimax_round")
-    keypoint = report.get("keypoint_polish_try")
+    minimax = _mark(report, "minimax_round")
+    keypoint = _mark(report, "keypoint_polish_try")
     return (text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
             + (f" (keypoint polish {keypoint})" if keypoint else ""))
 

@@ -274,6 +274,12 @@ def _best_at_speed(
                 break
     if len(tries) > 1:
         best.report["optimiser_tries"] = tries
+    if first is not None:
+        # A build from a stored reference (``first_from``) keeps saying so; the kept fit keeps
+        # the tries of the build that stored it when it descends from that reference (the first
+        # try, or a polish of it), not when it is a retry, which starts from the clip again.
+        carried = ("first_try_from", "earlier_build") if best.report.get("optimiser_try", 0) == 0 else ("first_try_from",)
+        best.report.update({key: first.report[key] for key in carried if key in first.report})
     return best
 
 
@@ -399,6 +405,12 @@ def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
     return work_dir / f"{name}.{config.digest()}.npz"
 
 
+EARLIER_BUILD_KEYS = ("optimiser_try", "optimiser_tries", "polish_try", "minimax_round", "keypoint_polish_try",
+                      "first_try_from", "earlier_build")
+"""What a stored reference's report says of the build that made it (kept as ``earlier_build``
+when a later build starts from it)."""
+
+
 def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTrajectory) -> ClipResult:
     """The reference an earlier run of the stage stored for ``name`` in ``references_path``, as
     this run's first try: its frames, labels and feed-forward as they are, its report's
@@ -411,12 +423,15 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
     path = Path(references_path)
     stored, extras, notes = _stored_reference(path, name, clip)
     labels = extras["contacts"].astype(bool)
-    report = {k: v for k, v in notes.items()
-              if k not in ("before", "time_scale", "time_scale_tries", "optimiser_try", "optimiser_tries", "polish_try", "minimax_round",
-                         "keypoint_polish_try")}
+    report = {k: v for k, v in notes.items() if k not in ("before", "time_scale", "time_scale_tries", *EARLIER_BUILD_KEYS)}
     clipped = notes["after"].get("feedforward_clipped_share")
     report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
     report["first_try_from"] = path.name
+    # How the stored reference was made (its retries and polishes), which this build's tries
+    # start from: the quality table counts them (references.quality).
+    earlier = {k: notes[k] for k in EARLIER_BUILD_KEYS if k in notes}
+    if earlier:
+        report["earlier_build"] = earlier
     return ClipResult(qpos=stored.qpos, contacts=labels, ctrl=extras["ctrl"].astype(float), act0=extras["act0"].astype(float),
                       report=report)
 
