@@ -296,8 +296,10 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
     return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
 
 
-def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config: ReferenceConfig):
-    """Yield the result of each round of a polish aimed at the worst frame, not the average.
+def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config: ReferenceConfig,
+                    settings: OptimiseConfig = MINIMAX_SETTINGS):
+    """Yield the result of each round of a polish aimed at the worst frame, not the average
+    (each round fitted with ``settings`` and the round's torque weights).
 
     The target counts the largest torque ratio over all frames and joints, while a fit of the
     sum of squared excesses lowers the excess on average and may move it to another frame
@@ -323,7 +325,7 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
         weights[over] *= MINIMAX_GROWTH
         # From the best round so far: a round that missed by more is not built on, but the
         # frames it put over the limit keep their weight.
-        latest, costs = optimise(body, best, clip.dt_s, labels, targets, MINIMAX_SETTINGS, keypoints=mocap,
+        latest, costs = optimise(body, best, clip.dt_s, labels, targets, settings, keypoints=mocap,
                                  torque_weights=weights)
         if config.repair.ballistic:
             latest = make_ballistic(body, latest, labels, clip.dt_s)
