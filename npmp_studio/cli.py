@@ -113,7 +113,8 @@ def references(
             error against the mocap rose by more than 1 cm: optimise again from the kept result
             with the keypoints weighed up 4x, then 16x, and keep the first that meets all three
             (off by default: it changes those clips' references, so experts made before no longer
-            match them).
+            match them). With --minimax-rounds N, a fit that misses on torque only also gets N
+            minimax rounds with its keypoint weight.
         first_from: A references library an earlier run wrote (e.g. assets/references.h5):
             each clip's first try is its stored reference, measured again, and only the clips
             that miss the targets are optimised again; the others stay exactly as stored, so

@@ -533,3 +533,28 @@ def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_hig
     assert _cache_path(Path("w"), "clip", own_speed_config(ReferenceConfig())) == Path("w/clip.npz")
     assert _cache_path(Path("w"), "clip", ReferenceConfig()) == Path(f"w/clip.{ReferenceConfig().digest()}.npz")
     assert _cache_path(Path("w"), "clip", floating) == Path(f"w/clip.{floating.digest()}.npz")
+
+
+def test_minimax_rounds_after_a_keypoint_fit_that_misses_on_torque_only(shipped, tmp_path):
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.quality import passes, quality_markdown
+    from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
+
+    plain = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[:1])
+    rounds = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[:1], minimax_rounds=1)
+    assert plain.digest() != rounds.digest()
+    # cmu_005_10_s0 as shipped meets force and torque with its keypoints 1.17 cm further from the
+    # mocap; the keypoint fit brings them within 1 cm with a joint at 1.50x its limit, and one
+    # minimax round with that keypoint weight meets all three (docs/RESULTS.md).
+    report = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work",
+                              names=["cmu_005_10_s0"], config=rounds, progress=False,
+                              first_from=DEFAULT_REFERENCES)["cmu_005_10_s0"]
+    stored, fit, rounded = report["optimiser_tries"]
+    assert fit["max_torque_ratio"] > 1.2 and fit["residual_force_mean_n"] <= 50  # the fit misses on torque only
+    assert fit["keypoint_rise_cm"] <= 1.0 and "keypoint_minimax_round" not in fit
+    assert rounded["keypoint_minimax_round"] == report["keypoint_minimax_round"] == 1 and report["keypoint_polish_try"] == 1
+    assert passes(report) == (True, True, True)
+    table = quality_markdown({"cmu_005_10_s0": report})
+    assert "kept on 1: cmu_005_10_s0 (try 1, minimax round 1)" in table and "(its minimax round 1)" in table
+    # The stored reference is itself the third round of the earlier build's minimax polish.
+    assert "met both targets and kept on 1: cmu_005_10_s0 (round 3)" in table

@@ -101,8 +101,9 @@ def quality_markdown(reports: dict[str, dict]) -> str:
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
     keypoint_polished = sorted(name for name, r in reports.items() if tried(r, "keypoint_polish_try"))
     if keypoint_polished:
-        kept = [f"{name} (try {_mark(reports[name], 'keypoint_polish_try')})" for name in keypoint_polished
-                if _mark(reports[name], "keypoint_polish_try")]
+        kept = [f"{name} (try {_mark(reports[name], 'keypoint_polish_try')}"
+                + (f", minimax round {_mark(reports[name], 'keypoint_minimax_round')})" if _mark(reports[name], "keypoint_minimax_round") else ")")
+                for name in keypoint_polished if _mark(reports[name], "keypoint_polish_try")]
         summary.append(f"- Keypoint polish (meeting force and torque, keypoints risen > {KEYPOINT_RISE_TARGET_CM} cm: fitted again "
                        f"with the keypoints weighed up): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
                        + (f": {', '.join(kept)}" if kept else ""))
@@ -145,7 +146,8 @@ def _iterations_text(report: dict) -> str:
     minimax = _mark(report, "minimax_round")
     keypoint = _mark(report, "keypoint_polish_try")
     return (text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
-            + (f" (keypoint polish {keypoint})" if keypoint else ""))
+            + (f" (keypoint polish {keypoint})" if keypoint else "")
+            + (f" (its minimax round {_mark(report, 'keypoint_minimax_round')})" if _mark(report, "keypoint_minimax_round") else ""))
 
 
 def _error_text(report: dict) -> str:

@@ -39,7 +39,7 @@ from npmp_studio.references.contacts import (
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
 from npmp_studio.references.optimise import OptimiseConfig, optimise
-from npmp_studio.references.quality import FORCE_TARGET_N, KEYPOINT_RISE_TARGET_CM, TORQUE_RATIO_TARGET, keypoint_rise_cm
+from npmp_studio.references.quality import FORCE_TARGET_N, KEYPOINT_RISE_TARGET_CM, TORQUE_RATIO_TARGET, keypoint_rise_cm, passes
 from npmp_studio.references.repair import (
     RepairConfig,
     flight_acceleration_error,
@@ -113,7 +113,10 @@ class ReferenceConfig:
     """Optimiser settings tried in turn, from the kept result, on a clip that meets the force and
     torque targets with its keypoint error against the mocap risen by more than
     ``KEYPOINT_RISE_TARGET_CM``; the first that meets all three is kept (``()``: off, what the
-    shipped library was first built with; ``KEYPOINT_POLISH`` with ``--keypoint-polish``)."""
+    shipped library was first built with; ``KEYPOINT_POLISH`` with ``--keypoint-polish``). With
+    ``minimax_rounds`` too, a keypoint fit that meets the force and keypoint criteria but misses
+    the torque gets that many minimax rounds with its keypoint weight kept (docs/RESULTS.md,
+    "Minimax rounds after the keypoint polish")."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -138,6 +141,8 @@ class ReferenceConfig:
             settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
         if not settings["keypoint_polish"]:
             del settings["keypoint_polish"]  # off: what the stage did before it existed
+        elif settings.get("minimax_rounds"):
+            settings["keypoint_minimax"] = "rounds after a keypoint fit that misses on torque only"
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -267,11 +272,29 @@ def _best_at_speed(
             rise = keypoint_rise_cm(result.report)
             tries.append({"keypoint_polish_try": index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                           "max_torque_ratio": result.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3)})
+            carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "minimax_round") if key in kept.report}
             if target_miss(result.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM:
-                carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "minimax_round") if key in kept.report}
                 best = dataclasses.replace(result, report={**result.report, "optimiser_try": 0, **carried,
                                                            "keypoint_polish_try": index})
                 break
+            force_ok, _, rise_ok = passes(result.report)
+            if config.minimax_rounds > 0 and force_ok and rise_ok:
+                # Back to the mocap but a joint over its limit for a frame or two: the minimax
+                # rounds go after those frames, the keypoints weighed as in this fit.
+                minimax = dataclasses.replace(MINIMAX_SETTINGS, keypoint_m=settings.keypoint_m)
+                found = None
+                for round_index, rounded in enumerate(_polish_minimax(body, clip, result, config, minimax), start=1):
+                    rise = keypoint_rise_cm(rounded.report)
+                    tries.append({"keypoint_polish_try": index, "keypoint_minimax_round": round_index,
+                                  "residual_force_mean_n": rounded.report["after"]["residual_force_mean_n"],
+                                  "max_torque_ratio": rounded.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3)})
+                    if target_miss(rounded.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM:
+                        found = dataclasses.replace(rounded, report={**rounded.report, "optimiser_try": 0, **carried,
+                                                                     "keypoint_polish_try": index, "keypoint_minimax_round": round_index})
+                        break
+                if found is not None:
+                    best = found
+                    break
     if len(tries) > 1:
         best.report["optimiser_tries"] = tries
     if first is not None:
@@ -408,7 +431,7 @@ def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
 
 
 EARLIER_BUILD_KEYS = ("optimiser_try", "optimiser_tries", "polish_try", "minimax_round", "keypoint_polish_try",
-                      "first_try_from", "earlier_build")
+                      "keypoint_minimax_round", "first_try_from", "earlier_build")
 """What a stored reference's report says of the build that made it (kept as ``earlier_build``
 when a later build starts from it)."""
 
