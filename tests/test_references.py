@@ -535,20 +535,24 @@ def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_hig
     assert _cache_path(Path("w"), "clip", floating) == Path(f"w/clip.{floating.digest()}.npz")
 
 
+BEFORE_KEYPOINT_MINIMAX = Path(__file__).parent / "data" / "cmu_005_10_s0_before_keypoint_minimax.h5"
+"""The one clip's stored reference as the library held it before its keypoint minimax round."""
+
+
 def test_minimax_rounds_after_a_keypoint_fit_that_misses_on_torque_only(shipped, tmp_path):
-    from npmp_studio.facade import DEFAULT_REFERENCES
     from npmp_studio.references.quality import passes, quality_markdown
     from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
 
     plain = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[:1])
     rounds = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[:1], minimax_rounds=1)
     assert plain.digest() != rounds.digest()
-    # cmu_005_10_s0 as shipped meets force and torque with its keypoints 1.17 cm further from the
-    # mocap; the keypoint fit brings them within 1 cm with a joint at 1.50x its limit, and one
-    # minimax round with that keypoint weight meets all three (docs/RESULTS.md).
+    # cmu_005_10_s0 as shipped before these rounds were applied to it (its stored reference, kept
+    # in tests/data) meets force and torque with its keypoints 1.17 cm further from the mocap; the
+    # keypoint fit brings them within 1 cm with a joint at 1.50x its limit, and one minimax round
+    # with that keypoint weight meets all three (docs/RESULTS.md).
     report = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work",
                               names=["cmu_005_10_s0"], config=rounds, progress=False,
-                              first_from=DEFAULT_REFERENCES)["cmu_005_10_s0"]
+                              first_from=BEFORE_KEYPOINT_MINIMAX)["cmu_005_10_s0"]
     stored, fit, rounded = report["optimiser_tries"]
     assert fit["max_torque_ratio"] > 1.2 and fit["residual_force_mean_n"] <= 50  # the fit misses on torque only
     assert fit["keypoint_rise_cm"] <= 1.0 and "keypoint_minimax_round" not in fit
