@@ -562,3 +562,26 @@ def test_minimax_rounds_after_a_keypoint_fit_that_misses_on_torque_only(shipped,
     assert "kept on 1: cmu_005_10_s0 (try 1, minimax round 1)" in table and "(its minimax round 1)" in table
     # The stored reference is itself the third round of the earlier build's minimax polish.
     assert "met both targets and kept on 1: cmu_005_10_s0 (round 3)" in table
+
+
+def test_a_keypoint_fit_that_lifts_the_stance_feet_is_not_kept(shipped, tmp_path):
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.quality import KEYPOINT_POLISH_MAX_FLOAT_SHARE, passes
+    from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
+
+    config = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[1:], minimax_rounds=1)
+    # cmu_005_04_s0 as shipped meets force and torque with its keypoints 1.66 cm further from the
+    # mocap, whose feet float in this dance; the keypoint fit at 16x and its minimax round meet
+    # all three numbers with most of the labelled stance part-frames over 1 cm up (docs/RESULTS.md).
+    report = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work",
+                              names=["cmu_005_04_s0"], config=config, progress=False,
+                              first_from=DEFAULT_REFERENCES)["cmu_005_04_s0"]
+    stored, fit, rounded = report["optimiser_tries"]
+    assert rounded["keypoint_minimax_round"] == 1 and rounded["residual_force_mean_n"] <= 50
+    assert rounded["max_torque_ratio"] <= 1.2 and rounded["keypoint_rise_cm"] <= 1.0
+    assert rounded["stance_float_share"] > KEYPOINT_POLISH_MAX_FLOAT_SHARE >= report["after"]["stance_float_share"]
+    # Not kept: the stored reference stays, frame for frame.
+    assert "keypoint_polish_try" not in report and passes(report) == (True, True, False)
+    np.testing.assert_array_equal(ClipLibrary(tmp_path / "out.h5").load("cmu_005_04_s0").qpos,
+                                  ClipLibrary(DEFAULT_REFERENCES).load("cmu_005_04_s0").qpos)

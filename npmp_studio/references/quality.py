@@ -14,6 +14,14 @@ import numpy as np
 FORCE_TARGET_N = 50.0
 TORQUE_RATIO_TARGET = 1.2
 KEYPOINT_RISE_TARGET_CM = 1.0
+KEYPOINT_POLISH_MAX_FLOAT_SHARE = 0.5
+"""A keypoint fit is kept only if at most this share of its labelled stance part-frames float
+more than 1 cm above the floor (or no more than in the fit it starts from, where that share is
+higher already): the mocap's feet float in some clips, and with the keypoints weighed up the
+sole-point rows can give way. Over the 67 shipped references that meet force and torque the
+share is at most 47% (median 8%); cmu_005_04_s0's keypoint fit met all three numbers with 82%,
+its stance parts a median 1.6 cm up (docs/RESULTS.md, "Minimax rounds after the keypoint polish,
+applied")."""
 
 
 def keypoint_rise_cm(report: dict) -> float:
@@ -105,7 +113,8 @@ def quality_markdown(reports: dict[str, dict]) -> str:
                 + (f", minimax round {_mark(reports[name], 'keypoint_minimax_round')})" if _mark(reports[name], "keypoint_minimax_round") else ")")
                 for name in keypoint_polished if _mark(reports[name], "keypoint_polish_try")]
         summary.append(f"- Keypoint polish (meeting force and torque, keypoints risen > {KEYPOINT_RISE_TARGET_CM} cm: fitted again "
-                       f"with the keypoints weighed up): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
+                       f"with the keypoints weighed up, kept with no more than {KEYPOINT_POLISH_MAX_FLOAT_SHARE:.0%} of the stance part-frames "
+                       f"floating over 1 cm): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
                        + (f": {', '.join(kept)}" if kept else ""))
     if any("time_scale_tries" in r for r in reports.values()):
         summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))

@@ -39,7 +39,14 @@ from npmp_studio.references.contacts import (
 from npmp_studio.references.dynamics import inverse_dynamics
 from npmp_studio.references.feedforward import feedforward
 from npmp_studio.references.optimise import OptimiseConfig, optimise
-from npmp_studio.references.quality import FORCE_TARGET_N, KEYPOINT_RISE_TARGET_CM, TORQUE_RATIO_TARGET, keypoint_rise_cm, passes
+from npmp_studio.references.quality import (
+    FORCE_TARGET_N,
+    KEYPOINT_POLISH_MAX_FLOAT_SHARE,
+    KEYPOINT_RISE_TARGET_CM,
+    TORQUE_RATIO_TARGET,
+    keypoint_rise_cm,
+    passes,
+)
 from npmp_studio.references.repair import (
     RepairConfig,
     flight_acceleration_error,
@@ -141,8 +148,10 @@ class ReferenceConfig:
             settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
         if not settings["keypoint_polish"]:
             del settings["keypoint_polish"]  # off: what the stage did before it existed
-        elif settings.get("minimax_rounds"):
-            settings["keypoint_minimax"] = "rounds after a keypoint fit that misses on torque only"
+        else:
+            settings["keypoint_stance_float_max"] = KEYPOINT_POLISH_MAX_FLOAT_SHARE
+            if settings.get("minimax_rounds"):
+                settings["keypoint_minimax"] = "rounds after a keypoint fit that misses on torque only"
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
@@ -267,28 +276,35 @@ def _best_at_speed(
                     break
     if config.keypoint_polish and target_miss(best.report) <= 1.0 and keypoint_rise_cm(best.report) > KEYPOINT_RISE_TARGET_CM:
         kept = best
+        float_limit = max(KEYPOINT_POLISH_MAX_FLOAT_SHARE, kept.report["after"]["stance_float_share"])
+
+        def grounded(result: ClipResult) -> bool:
+            return result.report["after"]["stance_float_share"] <= float_limit
+
         for index, settings in enumerate(config.keypoint_polish, start=1):
             result = _polish(body, clip, kept, config, settings)
             rise = keypoint_rise_cm(result.report)
             tries.append({"keypoint_polish_try": index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
-                          "max_torque_ratio": result.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3)})
+                          "max_torque_ratio": result.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3),
+                          "stance_float_share": result.report["after"]["stance_float_share"]})
             carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "minimax_round") if key in kept.report}
-            if target_miss(result.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM:
+            if target_miss(result.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM and grounded(result):
                 best = dataclasses.replace(result, report={**result.report, "optimiser_try": 0, **carried,
                                                            "keypoint_polish_try": index})
                 break
             force_ok, _, rise_ok = passes(result.report)
             if config.minimax_rounds > 0 and force_ok and rise_ok:
                 # Back to the mocap but a joint over its limit for a frame or two: the minimax
-                # rounds go after those frames, the keypoints weighed as in this fit.
-                minimax = dataclasses.replace(MINIMAX_SETTINGS, keypoint_m=settings.keypoint_m)
+                # rounds go after those frames, the keypoints and sole points weighed as in this fit.
+                minimax = dataclasses.replace(MINIMAX_SETTINGS, keypoint_m=settings.keypoint_m, contact_m=settings.contact_m)
                 found = None
                 for round_index, rounded in enumerate(_polish_minimax(body, clip, result, config, minimax), start=1):
                     rise = keypoint_rise_cm(rounded.report)
                     tries.append({"keypoint_polish_try": index, "keypoint_minimax_round": round_index,
                                   "residual_force_mean_n": rounded.report["after"]["residual_force_mean_n"],
-                                  "max_torque_ratio": rounded.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3)})
-                    if target_miss(rounded.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM:
+                                  "max_torque_ratio": rounded.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3),
+                                  "stance_float_share": rounded.report["after"]["stance_float_share"]})
+                    if target_miss(rounded.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM and grounded(rounded):
                         found = dataclasses.replace(rounded, report={**rounded.report, "optimiser_try": 0, **carried,
                                                                      "keypoint_polish_try": index, "keypoint_minimax_round": round_index})
                         break
