@@ -111,8 +111,9 @@ def references(
             and joints still over 110% of their limit tenfold); 0: off.
         keypoint_polish: On a clip that meets the force and torque targets but whose keypoint
             error against the mocap rose by more than 1 cm: optimise again from the kept result
-            with the keypoints weighed up 4x, then 16x, and keep the first that meets all three
-            with no more than half its labelled stance part-frames floating over 1 cm
+            with the keypoints weighed up 4x, then 16x (then both with the sole points weighed
+            up alike), and keep the first that meets all three with no more than half its
+            labelled stance part-frames floating over 1 cm
             (off by default: it changes those clips' references, so experts made before no longer
             match them). With --minimax-rounds N, a fit that misses on torque only also gets N
             minimax rounds with its keypoint weight.

@@ -570,7 +570,7 @@ def test_a_keypoint_fit_that_lifts_the_stance_feet_is_not_kept(shipped, tmp_path
     from npmp_studio.references.quality import KEYPOINT_POLISH_MAX_FLOAT_SHARE, passes
     from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
 
-    config = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[1:], minimax_rounds=1)
+    config = ReferenceConfig(retry_optimise=(), polish_optimise=(), keypoint_polish=KEYPOINT_POLISH[1:2], minimax_rounds=1)
     # cmu_005_04_s0 as shipped meets force and torque with its keypoints 1.66 cm further from the
     # mocap, whose feet float in this dance; the keypoint fit at 16x and its minimax round meet
     # all three numbers with most of the labelled stance part-frames over 1 cm up (docs/RESULTS.md).

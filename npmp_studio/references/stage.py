@@ -88,12 +88,19 @@ MINIMAX_GROWTH = 10.0
 KEYPOINT_POLISH = (
     OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.01),
     OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.005),
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.01, contact_m=0.0025),
+    OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.005, contact_m=0.00125),
 )
 """Tried, in turn, from the kept result, on a clip that meets the force and torque targets but
 whose keypoints moved more than ``KEYPOINT_RISE_TARGET_CM`` further from the mocap: the same
-fit with the keypoint unit halved, then quartered (4x, 16x the weight). The repair's stance
-and smoothness rows pull the keypoints 1-2 cm off the mocap and the fit at 2 cm a unit leaves
-much of that where the residual has room to spare (docs/RESULTS.md, "The keypoint polish")."""
+fit with the keypoint unit halved, then quartered (4x, 16x the weight); then both again with
+the sole-point unit scaled alike (the first fit's 4:1 ratio of keypoint to sole unit), so the
+keypoints cannot lift the stance feet. The repair's stance and smoothness rows pull the
+keypoints 1-2 cm off the mocap and the fit at 2 cm a unit leaves much of that where the
+residual has room to spare (docs/RESULTS.md, "The keypoint polish"; the last two: "Minimax
+rounds after the keypoint polish, applied"). The first two alone are what the shipped
+library's keypoint-polished references were made with, and each met its criteria at one of
+them, so the later tries leave those as they are."""
 
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
