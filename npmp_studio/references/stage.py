@@ -98,9 +98,9 @@ the sole-point unit scaled alike (the first fit's 4:1 ratio of keypoint to sole 
 keypoints cannot lift the stance feet. The repair's stance and smoothness rows pull the
 keypoints 1-2 cm off the mocap and the fit at 2 cm a unit leaves much of that where the
 residual has room to spare (docs/RESULTS.md, "The keypoint polish"; the last two: "Minimax
-rounds after the keypoint polish, applied"). The first two alone are what the shipped
-library's keypoint-polished references were made with, and each met its criteria at one of
-them, so the later tries leave those as they are."""
+rounds after the keypoint polish, applied"). The shipped library's keypoint-polished
+references met their criteria at one of the first two, but cmu_005_19_s1 (at the fourth), so
+the grounded fits, tried after them, left the others as they were."""
 
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
