@@ -76,6 +76,7 @@ def references(
     workers: int = 1,
     time_scale: tuple[float, ...] = (1.0,),
     floating_support: float | None = None,
+    planted_feet: bool = False,
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
@@ -100,6 +101,10 @@ def references(
             foot as the support where its sole is within this of the floor (e.g. ``0.2``; off by
             default). Changes those clips' references, so experts made before no longer match:
             use another --out.
+        planted_feet: Inside a labelled flight, take a foot (or hand) that stays still (under
+            0.2 m/s) within 10 cm of the floor as stance: a walk whose planted foot the retarget
+            left a few centimetres up is then not made ballistic (off by default; changes those
+            clips' references, as above).
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
@@ -126,7 +131,7 @@ def references(
             --floating-support in the shipped library).
     """
     from npmp_studio.facade import build_references
-    from npmp_studio.references.contacts import ContactConfig
+    from npmp_studio.references.contacts import PLANTED_SPEED_M_S, ContactConfig
     from npmp_studio.references.stage import KEYPOINT_POLISH, POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
 
     if workers < 1:
@@ -143,7 +148,8 @@ def references(
         config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
                                  polish_optimise=POLISH_OPTIMISE if polish else (), minimax_rounds=minimax_rounds,
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
-                                 contacts=ContactConfig(floating_support_m=floating_support))
+                                 contacts=ContactConfig(floating_support_m=floating_support,
+                                                        planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))
     except ValueError as error:
         print(f"npmp-studio references: --time-scale: {error}", file=sys.stderr)
         return 2

@@ -113,14 +113,14 @@ def test_the_search_in_physics_keeps_the_best_run_and_never_lowers_it(session):
     from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
     from npmp_studio.model.imitation import encode_reference, imitate, make_env
 
-    env = make_env(session.library.load("deepmimic_stealthy_walk"))  # the one-shot run falls about half way (128 steps)
+    env = make_env(session.library.load("cmu_002_01"))  # the one-shot run falls 58 steps into 95
     initial = encode_reference(session.model, env)
     fall = imitate(session.model, env, initial).survived_steps
     assert 45 < fall < len(initial)
     config = OptimiseConfig(search_rounds=3, search_samples=4)
     found, scores = search_in_physics(session.model, env, initial, config)
     assert len(scores) == 4 and all(b >= a for a, b in zip(scores, scores[1:]))
-    run = session.imitate("deepmimic_stealthy_walk", found)
+    run = session.imitate("cmu_002_01", found)
     assert float(np.sum(run.rewards[: run.survived_steps])) == pytest.approx(scores[-1], abs=1e-3)
     again, _ = search_in_physics(session.model, env, initial, config)
     np.testing.assert_array_equal(found, again)
@@ -145,7 +145,7 @@ def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(s
     from npmp_studio.analysis.optimise import OptimiseConfig, search_in_physics
     from npmp_studio.model.imitation import encode_reference, imitate, make_env
 
-    env = make_env(session.library.load("deepmimic_stealthy_walk"))  # the one-shot run falls about half way (128 steps)
+    env = make_env(session.library.load("cmu_002_01"))  # the one-shot run falls 58 steps into 95
     initial = encode_reference(session.model, env)
     fall = imitate(session.model, env, initial).survived_steps
     assert 45 < fall < len(initial)
@@ -160,8 +160,8 @@ def test_the_wide_search_starts_further_back_and_only_adds_to_the_first_search(s
     # The samples start 35 or 45 steps before the fall, further back than the first search's 30.
     np.testing.assert_array_equal(wide[: fall - 45], initial[: fall - 45])
     assert np.abs(wide[fall - 45: fall - config.search_window] - initial[fall - 45: fall - config.search_window]).max() > 0
-    with_wide = session.optimise("deepmimic_stealthy_walk", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=2))
-    without = session.optimise("deepmimic_stealthy_walk", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=0))
+    with_wide = session.optimise("cmu_002_01", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=2))
+    without = session.optimise("cmu_002_01", dataclasses.replace(config, iterations=5, relabel_rounds=0, wide_search_rounds=0))
     assert with_wide["search_returns"] == without["search_returns"]
     if without["after"]["normalized_length"] < 1.0:
         assert with_wide["wide_search_returns"][0] == pytest.approx(without["search_returns"][-1], abs=1e-3)

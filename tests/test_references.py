@@ -289,12 +289,12 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
 
 def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shipped, tmp_path):
     """``merge``: the clips made replace their namesakes in an existing library and report, the
-    rest stay as they were; a clip made with floating support says so in its report."""
+    rest stay as they were; a clip made with floating support or planted feet says so in its report."""
     import json
 
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.facade import DEFAULT_REFERENCES, build_references
-    from npmp_studio.references.contacts import ContactConfig
+    from npmp_studio.references.contacts import PLANTED_SPEED_M_S, ContactConfig
     from npmp_studio.references.stage import ReferenceConfig
 
     out, report, work = tmp_path / "out.h5", tmp_path / "report.json", tmp_path / "work"
@@ -302,7 +302,8 @@ def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shi
     first = build_references(shipped.library_path, out, work_dir=work, report=report, names=["deepmimic_walk", "cmu_002_01"],
                              config=plain, progress=False, first_from=DEFAULT_REFERENCES)
     kept_qpos = ClipLibrary(out).load("cmu_002_01").qpos
-    floating = ReferenceConfig(retry_optimise=(), polish_optimise=(), contacts=ContactConfig(floating_support_m=0.2))
+    floating = ReferenceConfig(retry_optimise=(), polish_optimise=(),
+                               contacts=ContactConfig(floating_support_m=0.2, planted_speed_m_s=PLANTED_SPEED_M_S))
     made = build_references(shipped.library_path, out, work_dir=work, report=report, names=["deepmimic_walk"],
                             config=floating, progress=False, first_from=DEFAULT_REFERENCES, merge=True)
     library, stored = ClipLibrary(out), json.loads(report.read_text())["clips"]
@@ -311,9 +312,11 @@ def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shi
     assert stored["cmu_002_01"] == json.loads(json.dumps(first["cmu_002_01"]))
     assert made["deepmimic_walk"]["floating_support_m"] == 0.2 and stored["deepmimic_walk"]["floating_support_m"] == 0.2
     assert library.load("deepmimic_walk").info.report.notes["references"]["floating_support_m"] == 0.2
-    assert "floating_support_m" not in stored["cmu_002_01"]
+    assert made["deepmimic_walk"]["planted_speed_m_s"] == PLANTED_SPEED_M_S
+    assert "floating_support_m" not in stored["cmu_002_01"] and "planted_speed_m_s" not in stored["cmu_002_01"]
     from npmp_studio.references.quality import quality_markdown
     assert "- Made with floating support (raised stances taken as support, put on the floor): deepmimic_walk (0.2 m)" in quality_markdown(stored)
+    assert "- Made with planted feet (still feet inside labelled flights taken as stance): deepmimic_walk" in quality_markdown(stored)
     # Without merge the library holds the clips made only; a report that is not one fails first.
     build_references(shipped.library_path, out, work_dir=work, names=["deepmimic_walk"], config=floating, progress=False,
                      first_from=DEFAULT_REFERENCES)
@@ -533,6 +536,39 @@ def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_hig
     assert _cache_path(Path("w"), "clip", own_speed_config(ReferenceConfig())) == Path("w/clip.npz")
     assert _cache_path(Path("w"), "clip", ReferenceConfig()) == Path(f"w/clip.{ReferenceConfig().digest()}.npz")
     assert _cache_path(Path("w"), "clip", floating) == Path(f"w/clip.{floating.digest()}.npz")
+
+
+def test_planted_feet_turn_a_walks_false_flight_into_stance_and_leave_real_flights(shipped):
+    from npmp_studio.references.contacts import PLANTED_SPEED_M_S, ContactConfig
+    from npmp_studio.references.stage import ReferenceConfig
+
+    body = load_humanoid()
+    planted = ContactConfig(planted_speed_m_s=PLANTED_SPEED_M_S)
+    # cmu_007_02: a walk whose retarget left the left foot ~5 cm above the right one's floor
+    # while it carries the body: the plain labeller finds a 15-frame "flight" there.
+    clip = shipped.reference("cmu_007_02")
+    tracks = track_parts(body, clip.qpos, clip.dt_s)
+    plain = label_contacts(tracks, clip.dt_s)
+    (start, stop), = flight_phases(plain)
+    assert stop - start >= 10
+    labels = label_contacts(tracks, clip.dt_s, planted)
+    assert flight_phases(labels) == []
+    assert (labels >= plain).all()  # only adds stance
+    added = labels & ~plain
+    assert added[:, [PARTS.index("left_heel"), PARTS.index("left_toe")]].sum() == added.sum()
+    assert tracks.speed_m_s[added].max() <= PLANTED_SPEED_M_S  # still across the floor
+    # Real flights keep their labels: a synthetic hop and a mocap jump.
+    hop = _hop(ballistic=True)
+    hop_tracks = track_parts(body, hop, DT)
+    np.testing.assert_array_equal(label_contacts(hop_tracks, DT, planted), label_contacts(hop_tracks, DT))
+    jump = shipped.reference("deepmimic_jump")
+    jump_tracks = track_parts(body, jump.qpos, jump.dt_s)
+    jump_labels = label_contacts(jump_tracks, jump.dt_s, planted)
+    assert len(flight_phases(jump_labels)) == 1
+    np.testing.assert_array_equal(jump_labels, label_contacts(jump_tracks, jump.dt_s))
+    # Off by default; on, the stage's settings (and cache) are its own.
+    assert ContactConfig().planted_speed_m_s is None
+    assert ReferenceConfig(contacts=planted).digest() != ReferenceConfig().digest()
 
 
 BEFORE_KEYPOINT_MINIMAX = Path(__file__).parent / "data" / "cmu_005_10_s0_before_keypoint_minimax.h5"

@@ -58,6 +58,24 @@ class ContactConfig:
     (its heel and toe parts within ``FOOT_FLAT_M`` of its lowest point), as in a dance that the
     retarget left floating on raised toes, or a pivot on a sliding foot; the repair then puts
     it on the floor. Higher feet (climbing, hanging) stay unsupported."""
+    planted_speed_m_s: float | None = None
+    """Off (None) by default. Else: inside a flight (a run with no part in stance, see
+    :func:`flight_phases`), a part whose lowest point moves slower than this, for at least
+    ``min_stance_frames`` and within ``planted_height_m`` of its local floor, is taken as
+    stance. A ballistic body cannot hold a foot still: in 0.1 s of flight it falls 5 cm.
+    Such runs are walks and dances whose retarget left the planted foot a few centimetres
+    above the other one's floor, above ``enter_height_m``; labelled as flights they were made
+    ballistic by the repair. Longer unsupported runs are left alone: split, their pieces would
+    be taken as flights."""
+    planted_height_m: float = 0.10
+    """The highest a planted part may be above its local floor (twice ``exit_height_m``):
+    a leg held still higher than this (an arabesque) is not support."""
+
+
+PLANTED_SPEED_M_S = 0.2
+"""``ContactConfig.planted_speed_m_s`` of ``npmp-studio references --planted-feet``: 0.6 cm a
+frame. On the shipped clips the still foot of a walk's labelled flight moves at most 0.08-0.15
+m/s, the slowest part of a real jump's flight 0.5-7 m/s (docs/RESULTS.md, "Planted feet")."""
 
 
 @dataclass(frozen=True)
@@ -204,8 +222,31 @@ def label_contacts(tracks: PartTracks, dt_s: float, config: ContactConfig = Cont
     for j in range(len(PARTS)):
         stance = _hysteresis(relative[:, j], tracks.speed_m_s[:, j], config)
         labels[:, j] = _enforce_durations(stance, config)
+    if config.planted_speed_m_s is not None:
+        labels = _planted_support(tracks, labels, relative, dt_s, config)
     if config.floating_support_m is not None:
         labels = _floating_support(tracks, labels, config)
+    return labels
+
+
+def _planted_support(tracks: PartTracks, labels: np.ndarray, relative_m: np.ndarray, dt_s: float,
+                     config: ContactConfig) -> np.ndarray:
+    """Labels with the still, low parts of flights taken as stance (``planted_speed_m_s``).
+
+    Each part's added frames are joined to its labels before the minimum durations are applied,
+    so a planted stretch next to the part's own stance lengthens it, and an isolated one shorter
+    than ``min_stance_frames`` is dropped."""
+    labels = labels.copy()
+    airborne = np.zeros(len(labels), dtype=bool)
+    for start, stop in flight_phases(labels):
+        airborne[start:stop] = True
+    # Horizontal and vertical: a foot at take-off or landing is slow across the floor, not up.
+    rise_m_s = np.gradient(tracks.height_m, dt_s, axis=0) if len(labels) > 1 else np.zeros_like(tracks.height_m)
+    speed = np.hypot(tracks.speed_m_s, rise_m_s)
+    planted = (speed <= config.planted_speed_m_s) & (relative_m <= config.planted_height_m) & airborne[:, None]
+    for j in range(labels.shape[1]):
+        if planted[:, j].any():
+            labels[:, j] = _enforce_durations(labels[:, j] | planted[:, j], config)
     return labels
 
 

@@ -121,6 +121,9 @@ def quality_markdown(reports: dict[str, dict]) -> str:
     grounded = sorted(f"{name} ({r['floating_support_m']:g} m)" for name, r in reports.items() if "floating_support_m" in r)
     if grounded:
         summary.append(f"- Made with floating support (raised stances taken as support, put on the floor): {', '.join(grounded)}")
+    planted = sorted(name for name, r in reports.items() if "planted_speed_m_s" in r)
+    if planted:
+        summary.append(f"- Made with planted feet (still feet inside labelled flights taken as stance): {', '.join(planted)}")
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
 
 

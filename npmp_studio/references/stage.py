@@ -163,6 +163,8 @@ class ReferenceConfig:
             del settings["polish_optimise"]  # what the stage did before the polish existed
         else:
             settings["polish_max_miss"] = POLISH_MAX_MISS
+        if settings["contacts"]["planted_speed_m_s"] is None:  # off: the labeller before it existed
+            del settings["contacts"]["planted_speed_m_s"], settings["contacts"]["planted_height_m"]
         if settings["contacts"]["floating_support_m"] is None:
             del settings["contacts"]["floating_support_m"]  # the same: off is the old labeller
         else:
@@ -554,7 +556,8 @@ def build_references(
     clips that miss the targets are optimised again (and change only if a retry or a slower
     speed meets them). ``merge``: the clips made replace those of the same name in an existing
     ``out_path``, whose other clips stay as they are (else ``out_path`` holds these clips only).
-    A clip made with ``config.contacts.floating_support_m`` set says so in its report."""
+    A clip made with ``config.contacts.floating_support_m`` or ``planted_speed_m_s`` set says so
+    in its report."""
     library = ClipLibrary(library_path)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -581,6 +584,8 @@ def build_references(
         result = _load(paths[name], digests[name])
         if config.contacts.floating_support_m is not None:  # the clip's labels took raised support as stance
             result = dataclasses.replace(result, report={**result.report, "floating_support_m": config.contacts.floating_support_m})
+        if config.contacts.planted_speed_m_s is not None:  # still feet in flights taken as stance
+            result = dataclasses.replace(result, report={**result.report, "planted_speed_m_s": config.contacts.planted_speed_m_s})
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
