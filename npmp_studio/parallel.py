@@ -6,6 +6,9 @@ file, so the three ways to run are interchangeable and a killed run resumes from
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 from typing import Callable
 
 from tqdm import tqdm
@@ -19,12 +22,31 @@ def run_jobs(function: Callable, jobs: list, *, workers: int = 1, desc: str, uni
         import multiprocessing
 
         # spawn, not fork: MuJoCo and torch state must not be shared with the children.
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        with _workers_stop_with_this_process(), multiprocessing.get_context("spawn").Pool(workers) as pool:
             for _ in tqdm(pool.imap_unordered(function, jobs), total=len(jobs), desc=desc, unit=unit, disable=not progress):
                 pass
     else:
         for job in tqdm(jobs, desc=desc, unit=unit, disable=not progress):
             function(job)
+
+
+@contextlib.contextmanager
+def _workers_stop_with_this_process():
+    """SIGTERM (``kill``, ``pkill``) raises SystemExit here while the pool runs, so the pool's
+    ``with`` terminates its workers. By default the signal kills this process alone and its
+    workers go on computing their clips, writing into the work folder a run started later reads."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_on_ray(function: Callable, jobs: list, desc: str, unit: str, progress: bool, address: str) -> None:
