@@ -77,6 +77,8 @@ def references(
     time_scale: tuple[float, ...] = (1.0,),
     floating_support: float | None = None,
     planted_feet: bool = False,
+    held_on_floor: bool = False,
+    polish_from_closest: bool = False,
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
@@ -105,6 +107,15 @@ def references(
             0.2 m/s) within 10 cm of the floor as stance: a walk whose planted foot the retarget
             left a few centimetres up is then not made ballistic (off by default; changes those
             clips' references, as above).
+        held_on_floor: In every fit, keep the sole points that push within 2 cm of the floor
+            (the measurement counts force only from points within 3 cm): without it a fit can
+            lift a take-off toe 3-4 cm and go on pushing with it (off by default; changes those
+            clips' references, as above).
+        polish_from_closest: Polish a clip whose closest try (first or retry) is within twice
+            the targets, from the kept try and then from that one (minimax rounds from that
+            one): a retry that comes close but misses is not kept, and without this its clip
+            was polished only if the first try was within twice the targets (off by default;
+            changes those clips' references, as above).
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
@@ -132,7 +143,7 @@ def references(
     """
     from npmp_studio.facade import build_references
     from npmp_studio.references.contacts import PLANTED_SPEED_M_S, ContactConfig
-    from npmp_studio.references.stage import KEYPOINT_POLISH, POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
+    from npmp_studio.references.stage import HELD_HEIGHT_M, KEYPOINT_POLISH, POLISH_OPTIMISE, RETRY_OPTIMISE, ReferenceConfig
 
     if workers < 1:
         print("npmp-studio references: --workers must be at least 1", file=sys.stderr)
@@ -148,6 +159,8 @@ def references(
         config = ReferenceConfig(time_scales=time_scale, retry_optimise=RETRY_OPTIMISE if retry else (),
                                  polish_optimise=POLISH_OPTIMISE if polish else (), minimax_rounds=minimax_rounds,
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
+                                 held_height_m=HELD_HEIGHT_M if held_on_floor else None,
+                                 polish_from_closest=polish_from_closest,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))
     except ValueError as error:

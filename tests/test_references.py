@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -621,3 +622,64 @@ def test_a_keypoint_fit_that_lifts_the_stance_feet_is_not_kept(shipped, tmp_path
     assert "keypoint_polish_try" not in report and passes(report) == (True, True, False)
     np.testing.assert_array_equal(ClipLibrary(tmp_path / "out.h5").load("cmu_005_04_s0").qpos,
                                   ClipLibrary(DEFAULT_REFERENCES).load("cmu_005_04_s0").qpos)
+
+
+def test_held_on_floor_keeps_a_take_off_toe_down_so_that_its_push_counts(shipped):
+    """deepmimic_jog: the fit (the retry's settings, from the repair) lifts the pushing toe of
+    each take-off frame 3-4 cm off the floor, where the measurement lets no force act, and
+    misses the force target (112 N); with the held-height hinge the toe stays within the
+    measurement's gate and the residual falls under the target."""
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.references.contacts import point_bottom
+    from npmp_studio.references.dynamics import CONTACT_SLACK_M
+    from npmp_studio.references.optimise import OptimiseConfig
+    from npmp_studio.references.quality import quality_markdown
+    from npmp_studio.references.repair import repair
+    from npmp_studio.references.stage import HELD_HEIGHT_M, RETRY_OPTIMISE, ReferenceConfig, _process_at_speed
+
+    plain, held = ReferenceConfig(), ReferenceConfig(held_height_m=HELD_HEIGHT_M)
+    assert plain.digest() == ReferenceConfig(held_height_m=None).digest() != held.digest()
+    assert held.fit(OptimiseConfig()).held_height_m == HELD_HEIGHT_M and plain.fit(OptimiseConfig()) == OptimiseConfig()
+    with pytest.raises(ValueError, match="held_height_m"):
+        ReferenceConfig(held_height_m=0.5)
+    body = load_humanoid()
+    clip = ClipLibrary(shipped.library_path).load("deepmimic_jog")
+    lifted = _process_at_speed(body, clip, ReferenceConfig(optimise=RETRY_OPTIMISE[0]))
+    grounded = _process_at_speed(body, clip, ReferenceConfig(optimise=RETRY_OPTIMISE[0], held_height_m=HELD_HEIGHT_M))
+    np.testing.assert_array_equal(lifted.contacts, grounded.contacts)
+    assert lifted.report["after"]["residual_force_mean_n"] > 100
+    assert grounded.report["after"]["residual_force_mean_n"] < 50
+
+    def highest_held_point_m(qpos):
+        _, targets = repair(body, clip.qpos, lifted.contacts, clip.dt_s, mocap_keypoints=clip.mocap_keypoints_m)
+        data = body.new_data()
+        heights = []
+        for t in range(1, len(qpos) - 1):  # the measured frames
+            data.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(body.model, data)
+            heights += [point_bottom(body.model, data, point)[2] for point, _ in targets[t]]
+        return max(heights)
+
+    assert highest_held_point_m(lifted.qpos) > CONTACT_SLACK_M > highest_held_point_m(grounded.qpos)
+    table = quality_markdown({"deepmimic_jog": {**grounded.report, "before": lifted.report["after"], "held_height_m": HELD_HEIGHT_M}})
+    assert "- Made with held points on the floor (sole points that push kept within 2 cm of it): deepmimic_jog" in table
+
+
+def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_closest(shipped, tmp_path):
+    """deepmimic_run as shipped (96 N, ankle 1.23x) with held points: the retry comes closer
+    (41 N, 1.23x) but misses, so it is not kept; with polish_from_closest the polish runs
+    from the stored try and then from the retry (each try says which it polished), and the
+    stored reference stays since none meets both targets."""
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.stage import HELD_HEIGHT_M, POLISH_OPTIMISE, ReferenceConfig, build_references
+
+    config = ReferenceConfig(held_height_m=HELD_HEIGHT_M, polish_from_closest=True, polish_optimise=POLISH_OPTIMISE[:1])
+    assert config.digest() != ReferenceConfig(held_height_m=HELD_HEIGHT_M, polish_optimise=POLISH_OPTIMISE[:1]).digest()
+    report = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_run"],
+                              config=config, progress=False, first_from=DEFAULT_REFERENCES)["deepmimic_run"]
+    first, retry, *polishes = report["optimiser_tries"]
+    assert first["optimiser_try"] == 0 and retry["optimiser_try"] == 1
+    assert retry["residual_force_mean_n"] < first["residual_force_mean_n"] / 2 and retry["max_torque_ratio"] > 1.2
+    assert [p["polished_try"] for p in polishes] == [0, 1] and all(p["polish_try"] == 1 for p in polishes)
+    assert report["optimiser_try"] == 0 and "polish_try" not in report  # nothing met both: the stored reference stays
+    assert report["held_height_m"] == HELD_HEIGHT_M

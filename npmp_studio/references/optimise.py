@@ -52,6 +52,14 @@ class OptimiseConfig:
     smooth: float = 0.02
     """A second difference of this size (rad or m per frame^2) counts as one unit."""
     posture_rad: float = 0.2
+    held_height_m: float | None = None
+    """A held sole point (one the fit lets push) higher than this above the floor adds a hinge
+    row of unit ``held_height_unit_m`` (None: off). The measurement lets only points within
+    ``dynamics.CONTACT_SLACK_M`` (3 cm) of the floor push, while the fit's sole rows (unit
+    ``contact_m``) let a point drift up and go on pushing: at a take-off frame the fit trades a
+    4 cm lift of the toe for the whole body's weight, which the measurement then finds as root
+    force (docs/RESULTS.md, "Held points off the floor")."""
+    held_height_unit_m: float = 0.001
     force_regularisation: float = 1e-3
     """Per N of contact force: keeps the fit from pushing with opposing forces."""
     damping: float = 1e-3
@@ -202,6 +210,10 @@ class _Problem:
                     mujoco.mj_jac(self.model, data, self.jacp, None, bottom, int(self.model.geom_bodyid[point.geom]))
                     kin_jac.append(self.jacp / contact_m)
                 kin_res.append((bottom - target) / contact_m)
+                if config.held_height_m is not None and bottom[2] > config.held_height_m:
+                    if with_jacobian:
+                        kin_jac.append(self.jacp[2:3] / config.held_height_unit_m)
+                    kin_res.append(np.array([(bottom[2] - config.held_height_m) / config.held_height_unit_m]))
             kin = np.concatenate(kin_res)
             residual.append(kin)
             add_block(kin.size, [(t, np.concatenate(kin_jac))] if with_jacobian else [])

@@ -124,6 +124,9 @@ def quality_markdown(reports: dict[str, dict]) -> str:
     planted = sorted(name for name, r in reports.items() if "planted_speed_m_s" in r)
     if planted:
         summary.append(f"- Made with planted feet (still feet inside labelled flights taken as stance): {', '.join(planted)}")
+    held = sorted(name for name, r in reports.items() if "held_height_m" in r)
+    if held:
+        summary.append(f"- Made with held points on the floor (sole points that push kept within 2 cm of it): {', '.join(held)}")
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
 
 

@@ -102,6 +102,11 @@ rounds after the keypoint polish, applied"). The shipped library's keypoint-poli
 references met their criteria at one of the first two, but cmu_005_19_s1 (at the fourth), so
 the grounded fits, tried after them, left the others as they were."""
 
+HELD_HEIGHT_M = 0.02
+"""With ``--held-on-floor``: every fit keeps the sole points it lets push within this of the
+floor (a hinge, ``OptimiseConfig.held_height_m``), inside the measurement's 3 cm gate with a
+centimetre to spare (docs/RESULTS.md, "Held points off the floor")."""
+
 MAX_OPTIMISER_DRIFT_CM = 5.0
 """An optimised reference whose keypoints end further than this beyond the repaired one's from
 the mocap is rejected, and the repaired one kept."""
@@ -131,6 +136,18 @@ class ReferenceConfig:
     ``minimax_rounds`` too, a keypoint fit that meets the force and keypoint criteria but misses
     the torque gets that many minimax rounds with its keypoint weight kept (docs/RESULTS.md,
     "Minimax rounds after the keypoint polish")."""
+    held_height_m: float | None = None
+    """Every fit (first, retries, polishes, minimax and keypoint rounds) holds the sole points
+    it lets push within this of the floor (None: off, what the shipped library was first built
+    with; ``HELD_HEIGHT_M`` with ``--held-on-floor``). Without it a fit can lift a take-off toe
+    3-4 cm while it goes on pushing, a force the measurement does not count."""
+    polish_from_closest: bool = False
+    """Whether a clip is polished is decided on the try (first optimisation or retry) that
+    misses the targets least, and the polishes start from the kept try, then from that one;
+    the minimax rounds from that one (False: the kept try alone, what the shipped library was
+    first built with). A retry that comes close but misses is not kept, so without this a clip
+    whose first try is far off (beyond ``POLISH_MAX_MISS``) is never polished, however close
+    its retry came (docs/RESULTS.md, "Held points off the floor")."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -141,9 +158,19 @@ class ReferenceConfig:
         if not scales or any(not np.isfinite(s) or s < 1.0 for s in scales):
             raise ValueError(f"time_scales must be numbers >= 1 (1 is the clip's own speed), got {self.time_scales}")
         object.__setattr__(self, "time_scales", scales)
+        if self.held_height_m is not None and not (0.0 < self.held_height_m < 0.1):
+            raise ValueError(f"held_height_m must be a height in metres in (0, 0.1), got {self.held_height_m}")
+
+    def fit(self, settings: OptimiseConfig) -> OptimiseConfig:
+        """``settings`` as this stage runs them (with the held-height hinge where it is on)."""
+        return settings if self.held_height_m is None else dataclasses.replace(settings, held_height_m=self.held_height_m)
 
     def digest(self) -> str:
         settings = dataclasses.asdict(self)
+        if settings["held_height_m"] is None:  # off: the fits as they were before it existed
+            settings = _without_held_height(settings)
+        if not settings["polish_from_closest"]:
+            del settings["polish_from_closest"]  # off: what the stage did before it existed
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
@@ -152,7 +179,7 @@ class ReferenceConfig:
         if not settings["minimax_rounds"]:
             del settings["minimax_rounds"]  # off: what the stage did before it existed
         else:
-            settings["minimax"] = [dataclasses.asdict(MINIMAX_SETTINGS), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
+            settings["minimax"] = [_without_held_height(dataclasses.asdict(MINIMAX_SETTINGS)), MINIMAX_OVER, MINIMAX_GROWTH, "sole rows weighed", "from the best round"]
         if not settings["keypoint_polish"]:
             del settings["keypoint_polish"]  # off: what the stage did before it existed
         else:
@@ -170,6 +197,16 @@ class ReferenceConfig:
         else:
             settings["time_scaling"] = "supported frames only"  # flights keep their speed (timescale.py)
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _without_held_height(settings):
+    """``settings`` (nested dicts and lists) without the held-height keys of ``OptimiseConfig``
+    and ``ReferenceConfig``: off, the digest is the one the stage had before they existed."""
+    if isinstance(settings, dict):
+        return {k: _without_held_height(v) for k, v in settings.items() if k not in ("held_height_m", "held_height_unit_m")}
+    if isinstance(settings, (list, tuple)):
+        return type(settings)(_without_held_height(v) for v in settings)
+    return settings
 
 
 @dataclass
@@ -249,8 +286,10 @@ def _best_at_speed(
     ``config.retry_optimise`` while the kept result misses the force or torque target. A retry
     replaces the first result only if it meets both targets: a reference that stays
     infeasible is not worth changing (experts may already track it). Every try is in the
-    kept result's report."""
+    kept result's report. The polishes start from the kept result (and, with
+    ``config.polish_from_closest``, from the try that misses the targets least)."""
     best: ClipResult | None = None
+    closest: ClipResult | None = None
     tries = []
     for index, settings in enumerate((config.optimise, *config.retry_optimise)):
         if index == 0 and first is not None:
@@ -261,20 +300,27 @@ def _best_at_speed(
                       "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
         if best is None or target_miss(result.report) <= 1.0:
             best = dataclasses.replace(result, report={**result.report, "optimiser_try": index})
+        if closest is None or target_miss(result.report) < target_miss(closest.report):
+            closest = dataclasses.replace(result, report={**result.report, "optimiser_try": index})
         if target_miss(best.report) <= 1.0:
             break
-    assert best is not None
-    if target_miss(best.report) <= POLISH_MAX_MISS:
-        kept = best
-        for index, settings in enumerate(config.polish_optimise):
-            if target_miss(best.report) <= 1.0:
-                break
-            result = _polish(body, clip, kept, config, settings)
-            tries.append({"polish_try": index + 1, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
-                          "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
-            if target_miss(result.report) <= 1.0:
-                best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
-                                                           "polish_try": index + 1})
+    assert best is not None and closest is not None
+    kept = closest if config.polish_from_closest else best
+    if target_miss(kept.report) <= POLISH_MAX_MISS:
+        # With polish_from_closest, from the kept try first (the smaller change to a reference
+        # experts may track), then from the closest.
+        starts = [best, closest] if config.polish_from_closest and closest is not best else [kept]
+        for start in starts:
+            for index, settings in enumerate(config.polish_optimise):
+                if target_miss(best.report) <= 1.0:
+                    break
+                result = _polish(body, clip, start, config, settings)
+                tries.append({"polish_try": index + 1, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                              "max_torque_ratio": result.report["after"]["max_torque_ratio"],
+                              **({"polished_try": start.report["optimiser_try"]} if len(starts) > 1 else {})})
+                if target_miss(result.report) <= 1.0:
+                    best = dataclasses.replace(result, report={**result.report, "optimiser_try": start.report["optimiser_try"],
+                                                               "polish_try": index + 1})
         if target_miss(best.report) > 1.0 and config.minimax_rounds > 0:
             for round_index, result in enumerate(_polish_minimax(body, clip, kept, config), start=1):
                 tries.append({"minimax_round": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
@@ -338,7 +384,7 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
     labels = kept.contacts
     mocap = clip.mocap_keypoints_m
     _, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
-    polished, costs = optimise(body, kept.qpos, clip.dt_s, labels, targets, settings, keypoints=mocap)
+    polished, costs = optimise(body, kept.qpos, clip.dt_s, labels, targets, config.fit(settings), keypoints=mocap)
     if config.repair.ballistic:
         polished = make_ballistic(body, polished, labels, clip.dt_s)
     return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
@@ -373,7 +419,7 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
         weights[over] *= MINIMAX_GROWTH
         # From the best round so far: a round that missed by more is not built on, but the
         # frames it put over the limit keep their weight.
-        latest, costs = optimise(body, best, clip.dt_s, labels, targets, settings, keypoints=mocap,
+        latest, costs = optimise(body, best, clip.dt_s, labels, targets, config.fit(settings), keypoints=mocap,
                                  torque_weights=weights)
         if config.repair.ballistic:
             latest = make_ballistic(body, latest, labels, clip.dt_s)
@@ -389,7 +435,7 @@ def _process_at_speed(body: Humanoid, clip: ReferenceTrajectory, config: Referen
     mocap = clip.mocap_keypoints_m
     repaired, targets = repair(body, clip.qpos, labels, clip.dt_s, config.repair, mocap_keypoints=mocap)
     repaired_measure = _measure(body, repaired, labels, clip.dt_s)
-    optimised, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.optimise, keypoints=mocap)
+    optimised, costs = optimise(body, repaired, clip.dt_s, labels, targets, config.fit(config.optimise), keypoints=mocap)
     if config.repair.ballistic:  # the optimiser trades flight residual against the rest: make it exact
         optimised = make_ballistic(body, optimised, labels, clip.dt_s)
     # Motions the flat floor cannot carry (hanging from bars, uneven terrain) have no nearby
@@ -556,8 +602,8 @@ def build_references(
     clips that miss the targets are optimised again (and change only if a retry or a slower
     speed meets them). ``merge``: the clips made replace those of the same name in an existing
     ``out_path``, whose other clips stay as they are (else ``out_path`` holds these clips only).
-    A clip made with ``config.contacts.floating_support_m`` or ``planted_speed_m_s`` set says so
-    in its report."""
+    A clip made with ``config.contacts.floating_support_m``, ``planted_speed_m_s`` or
+    ``config.held_height_m`` set says so in its report."""
     library = ClipLibrary(library_path)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -586,6 +632,8 @@ def build_references(
             result = dataclasses.replace(result, report={**result.report, "floating_support_m": config.contacts.floating_support_m})
         if config.contacts.planted_speed_m_s is not None:  # still feet in flights taken as stance
             result = dataclasses.replace(result, report={**result.report, "planted_speed_m_s": config.contacts.planted_speed_m_s})
+        if config.held_height_m is not None:  # fitted with pushing sole points held near the floor
+            result = dataclasses.replace(result, report={**result.report, "held_height_m": config.held_height_m})
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
