@@ -79,6 +79,7 @@ def references(
     planted_feet: bool = False,
     held_on_floor: bool = False,
     polish_from_closest: bool = False,
+    minimax_torque_only: bool = False,
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
@@ -116,6 +117,9 @@ def references(
             one): a retry that comes close but misses is not kept, and without this its clip
             was polished only if the first try was within twice the targets (off by default;
             changes those clips' references, as above).
+        minimax_torque_only: The minimax rounds weigh up only the torque rows of the frames over
+            the limit, not their root and sole-point rows too (use with --held-on-floor, which
+            keeps the pushing points down; off by default, changes those clips' references).
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
@@ -160,7 +164,7 @@ def references(
                                  polish_optimise=POLISH_OPTIMISE if polish else (), minimax_rounds=minimax_rounds,
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
                                  held_height_m=HELD_HEIGHT_M if held_on_floor else None,
-                                 polish_from_closest=polish_from_closest,
+                                 polish_from_closest=polish_from_closest, minimax_torque_rows_only=minimax_torque_only,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))
     except ValueError as error:

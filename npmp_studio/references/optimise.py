@@ -88,6 +88,7 @@ class _Problem:
     stance_points: list  # per frame [ContactPoint] that may carry force
     config: OptimiseConfig
     torque_weights: np.ndarray | None = None  # (T, joints) multipliers of the torque rows; None: all 1
+    weigh_root_and_soles: bool = True  # a weighed-up frame's root and sole rows weigh up with its torque rows
 
     def __post_init__(self):
         self.model = _dynamics_model(self.body)
@@ -170,7 +171,7 @@ class _Problem:
                 # Root wrench rows.
                 supplied = basis @ lam
                 root_n = config.root_n if self.stance_points[t] or config.flight_root_n is None else config.flight_root_n
-                if self.torque_weights is not None:
+                if self.torque_weights is not None and self.weigh_root_and_soles:
                     # A joint over its limit at t is the root wrench and the joints together: the
                     # measurement's contact forces trade one for the other, so both rows weigh more.
                     root_n = root_n / float(self.torque_weights[t].max())
@@ -203,7 +204,8 @@ class _Problem:
             # A weighed-up frame holds its sole points on the floor as hard: the measurement lets
             # only points within 3 cm of it push, so a held point that drifts up there carries
             # force in the fit and none in the measurement.
-            contact_m = config.contact_m if self.torque_weights is None else config.contact_m / float(self.torque_weights[t].max())
+            weighed = self.torque_weights is not None and self.weigh_root_and_soles
+            contact_m = config.contact_m / float(self.torque_weights[t].max()) if weighed else config.contact_m
             for point, target in self.sole_targets[t]:
                 bottom = point_bottom(self.model, data, point)
                 if with_jacobian:
@@ -271,11 +273,13 @@ def optimise(
     *,
     keypoints: np.ndarray | None = None,
     torque_weights: np.ndarray | None = None,
+    weigh_root_and_soles: bool = True,
 ) -> tuple[np.ndarray, list[float]]:
     """Optimised ``qpos (T, nq)`` and the total cost per iteration. ``keypoints (T, 18, 3)``
     are what the body's keypoints should stay near (default: the input's own).
     ``torque_weights (T, joints)`` multiply the torque-limit residuals frame by frame and joint
-    by joint (the minimax polish raises them where a joint stays over its limit)."""
+    by joint (the minimax polish raises them where a joint stays over its limit), and with
+    ``weigh_root_and_soles`` the frame's root-wrench and sole-point rows by its largest weight."""
     from npmp_studio.references.repair import keypoint_targets
 
     keypoints = keypoint_targets(body, qpos, keypoints)
@@ -283,7 +287,8 @@ def optimise(
     stance_points = [[point for point, _ in sole_targets[t]] for t in range(len(qpos))]
     if torque_weights is not None and torque_weights.shape != (len(qpos), body.num_joints):
         raise ValueError(f"torque_weights must be (frames, joints) = ({len(qpos)}, {body.num_joints}), got {torque_weights.shape}")
-    problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config, torque_weights)
+    problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config, torque_weights,
+                       weigh_root_and_soles)
     current = qpos.copy()
     forces = _initial_forces(problem, current)
     residual, jac = problem.evaluate(current, forces, True)

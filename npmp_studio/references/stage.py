@@ -141,6 +141,13 @@ class ReferenceConfig:
     it lets push within this of the floor (None: off, what the shipped library was first built
     with; ``HELD_HEIGHT_M`` with ``--held-on-floor``). Without it a fit can lift a take-off toe
     3-4 cm while it goes on pushing, a force the measurement does not count."""
+    minimax_torque_rows_only: bool = False
+    """The minimax rounds weigh up the torque rows of the frames over the limit, not their
+    root-wrench and sole-point rows too (False: all three, what the shipped library was first
+    built with). The sole rows were weighed so that a pushing point could not drift above the
+    measurement's gate, which the held-height hinge now prevents; weighing the root rows with the
+    torque ones makes the fit keep the root exact at the joints' cost (deepmimic_run's ankle at
+    take-off, docs/RESULTS.md, "Held points off the floor")."""
     polish_from_closest: bool = False
     """Whether a clip is polished is decided on the try (first optimisation or retry) that
     misses the targets least, and the polishes start from the kept try, then from that one;
@@ -169,6 +176,8 @@ class ReferenceConfig:
         settings = dataclasses.asdict(self)
         if settings["held_height_m"] is None:  # off: the fits as they were before it existed
             settings = _without_held_height(settings)
+        if not settings["minimax_torque_rows_only"]:
+            del settings["minimax_torque_rows_only"]  # off: what the stage did before it existed
         if not settings["polish_from_closest"]:
             del settings["polish_from_closest"]  # off: what the stage did before it existed
         if settings["time_scales"] == (1.0,):
@@ -420,7 +429,7 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
         # From the best round so far: a round that missed by more is not built on, but the
         # frames it put over the limit keep their weight.
         latest, costs = optimise(body, best, clip.dt_s, labels, targets, config.fit(settings), keypoints=mocap,
-                                 torque_weights=weights)
+                                 torque_weights=weights, weigh_root_and_soles=not config.minimax_torque_rows_only)
         if config.repair.ballistic:
             latest = make_ballistic(body, latest, labels, clip.dt_s)
         result = _finish(body, clip, labels, latest, kept.report["after_repair"], costs, rejected=False)
