@@ -689,3 +689,33 @@ def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_clos
     assert [p["polished_try"] for p in polishes] == [0, 1] and all(p["polish_try"] == 1 for p in polishes)
     assert report["optimiser_try"] == 0 and "polish_try" not in report  # nothing met both: the stored reference stays
     assert report["held_height_m"] == HELD_HEIGHT_M
+
+
+def test_smoothed_height_spreads_a_landing_and_keeps_flights_ballistic(shipped):
+    """deepmimic_run as shipped: the landing frames stop the fall within one frame (the root's
+    upward acceleration peaks there); the smoothed start (3-frame average of the root height
+    over the supported frames, flights made ballistic again) lowers that peak, leaves every
+    flight ballistic and the clip's first and last frames as they were."""
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.dynamics import accelerations
+    from npmp_studio.references.repair import smooth_supported_height
+
+    body = load_humanoid()
+    library = ClipLibrary(DEFAULT_REFERENCES)
+    clip = library.load("deepmimic_run")
+    labels = library.extras("deepmimic_run")["contacts"].astype(bool)
+    flights = flight_phases(labels)
+    assert flights
+    smoothed = smooth_supported_height(body, clip.qpos, labels, clip.dt_s, 3)
+    assert flight_acceleration_error(body, smoothed, labels, clip.dt_s) < 1e-6
+    np.testing.assert_array_equal(smoothed[[0, -1]], clip.qpos[[0, -1]])
+    np.testing.assert_array_equal(smoothed[:, 3:], clip.qpos[:, 3:])  # only the root's position moves
+    landings = [stop for _, stop in flights if stop < len(labels) - 1]
+
+    def peak_rise(qpos):
+        return max(accelerations(body, qpos, clip.dt_s)[1][t, 2] for t in landings)
+
+    assert peak_rise(smoothed) < 0.8 * peak_rise(clip.qpos)
+    with pytest.raises(ValueError, match="odd"):
+        smooth_supported_height(body, clip.qpos, labels, clip.dt_s, 2)

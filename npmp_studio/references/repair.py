@@ -172,6 +172,29 @@ def make_ballistic(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: f
     return out
 
 
+def smooth_supported_height(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float, frames: int = 3) -> np.ndarray:
+    """``qpos`` with the root height of every frame outside a flight replaced by its moving
+    average over ``frames`` frames (odd; the clip's first and last frames kept), then the
+    flights made ballistic again.
+
+    Why: at a landing the ballistic arc hands the stance frame the whole fall speed, and a
+    local fit then stops the body within that one frame (30 m/s^2 upward, a joint at 1.3-1.5x
+    its limit); the average hands part of the stop to the frames after it, a start from which
+    a fit finds the spread-out landing it could not reach (docs/RESULTS.md, "Smoothed restarts")."""
+    if frames < 1 or frames % 2 == 0:
+        raise ValueError(f"frames must be a positive odd number, got {frames}")
+    half = frames // 2
+    airborne = np.zeros(len(qpos), dtype=bool)
+    for start, stop in flight_phases(labels):
+        airborne[start:stop] = True
+    height = qpos[:, 2]
+    out = qpos.copy()
+    for t in range(half, len(qpos) - half):
+        if not airborne[t]:
+            out[t, 2] = height[t - half : t + half + 1].mean()
+    return make_ballistic(body, out, labels, dt_s)
+
+
 def flight_acceleration_error(body: Humanoid, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> float:
     """Worst |a_com - g| (m/s^2) over flight frames (0 when there is no flight)."""
     com = centre_of_mass(body, qpos)

@@ -53,6 +53,7 @@ from npmp_studio.references.repair import (
     keypoint_targets,
     make_ballistic,
     repair,
+    smooth_supported_height,
 )
 from npmp_studio.references.timescale import time_scaled
 
@@ -101,6 +102,11 @@ residual has room to spare (docs/RESULTS.md, "The keypoint polish"; the last two
 rounds after the keypoint polish, applied"). The shipped library's keypoint-polished
 references met their criteria at one of the first two, but cmu_005_19_s1 (at the fourth), so
 the grounded fits, tried after them, left the others as they were."""
+
+SMOOTHED_RESTART_SETTINGS = OptimiseConfig(flight_root_n=2.0, max_damping=1e10, torque_limit_fraction=0.9)
+"""The fit of each smoothed restart: the first polish's (joints asked to stay at 90%)."""
+SMOOTHED_HEIGHT_FRAMES = 3
+"""The moving average's width (frames) of ``smooth_supported_height`` in a smoothed restart."""
 
 HELD_HEIGHT_M = 0.02
 """With ``--held-on-floor``: every fit keeps the sole points it lets push within this of the
@@ -155,6 +161,14 @@ class ReferenceConfig:
     first built with). A retry that comes close but misses is not kept, so without this a clip
     whose first try is far off (beyond ``POLISH_MAX_MISS``) is never polished, however close
     its retry came (docs/RESULTS.md, "Held points off the floor")."""
+    smoothed_restarts: int = 0
+    """On a clip within ``POLISH_MAX_MISS`` that still misses after the polishes: up to this
+    many restarts, each polishing (at ``SMOOTHED_RESTART_SETTINGS``) the closest fit so far with
+    its root height smoothed over its supported frames (``smooth_supported_height``); the
+    minimax rounds then start from the closest of all (0: off, what the shipped library was first
+    built with). The local fits stop at a landing or take-off frame whose vertical acceleration
+    (30 m/s^2 in one frame) needs a joint at 1.3-1.5x its limit, although spreading it over its
+    neighbours would not (docs/RESULTS.md, "Smoothed restarts")."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -165,6 +179,8 @@ class ReferenceConfig:
         if not scales or any(not np.isfinite(s) or s < 1.0 for s in scales):
             raise ValueError(f"time_scales must be numbers >= 1 (1 is the clip's own speed), got {self.time_scales}")
         object.__setattr__(self, "time_scales", scales)
+        if self.smoothed_restarts < 0:
+            raise ValueError(f"smoothed_restarts must be 0 or more, got {self.smoothed_restarts}")
         if self.held_height_m is not None and not (0.0 < self.held_height_m < 0.1):
             raise ValueError(f"held_height_m must be a height in metres in (0, 0.1), got {self.held_height_m}")
 
@@ -180,6 +196,11 @@ class ReferenceConfig:
             del settings["minimax_torque_rows_only"]  # off: what the stage did before it existed
         if not settings["polish_from_closest"]:
             del settings["polish_from_closest"]  # off: what the stage did before it existed
+        if not settings["smoothed_restarts"]:
+            del settings["smoothed_restarts"]  # off: what the stage did before it existed
+        else:
+            settings["smoothed_restart"] = [_without_held_height(dataclasses.asdict(SMOOTHED_RESTART_SETTINGS)),
+                                            SMOOTHED_HEIGHT_FRAMES, "from the closest"]
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
@@ -315,6 +336,7 @@ def _best_at_speed(
             break
     assert best is not None and closest is not None
     kept = closest if config.polish_from_closest else best
+    nearest = kept  # the closest of the tries and polishes (the smoothed restarts start from it)
     if target_miss(kept.report) <= POLISH_MAX_MISS:
         # With polish_from_closest, from the kept try first (the smaller change to a reference
         # experts may track), then from the closest.
@@ -327,9 +349,23 @@ def _best_at_speed(
                 tries.append({"polish_try": index + 1, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                               "max_torque_ratio": result.report["after"]["max_torque_ratio"],
                               **({"polished_try": start.report["optimiser_try"]} if len(starts) > 1 else {})})
+                if target_miss(result.report) < target_miss(nearest.report):
+                    nearest = dataclasses.replace(result, report={**result.report, "optimiser_try": start.report["optimiser_try"]})
                 if target_miss(result.report) <= 1.0:
                     best = dataclasses.replace(result, report={**result.report, "optimiser_try": start.report["optimiser_try"],
                                                                "polish_try": index + 1})
+        if target_miss(best.report) > 1.0 and config.smoothed_restarts > 0:
+            for round_index in range(1, config.smoothed_restarts + 1):
+                result = _polish(body, clip, _smoothed(body, clip, nearest), config, SMOOTHED_RESTART_SETTINGS)
+                tries.append({"smoothed_restart": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
+                              "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
+                carried = {"optimiser_try": nearest.report["optimiser_try"], "smoothed_restart": round_index}
+                if target_miss(result.report) < target_miss(nearest.report):
+                    nearest = dataclasses.replace(result, report={**result.report, **carried})
+                if target_miss(result.report) <= 1.0:
+                    best = nearest
+                    break
+            kept = nearest  # the minimax rounds start from the closest fit
         if target_miss(best.report) > 1.0 and config.minimax_rounds > 0:
             for round_index, result in enumerate(_polish_minimax(body, clip, kept, config), start=1):
                 tries.append({"minimax_round": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
@@ -397,6 +433,13 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
     if config.repair.ballistic:
         polished = make_ballistic(body, polished, labels, clip.dt_s)
     return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
+
+
+def _smoothed(body: Humanoid, clip: ReferenceTrajectory, result: ClipResult) -> ClipResult:
+    """``result`` with its root height smoothed over its supported frames, as a start for a
+    polish (measured, so that ``_polish`` can carry its repair's report)."""
+    qpos = smooth_supported_height(body, result.qpos, result.contacts, clip.dt_s, SMOOTHED_HEIGHT_FRAMES)
+    return dataclasses.replace(result, qpos=qpos)
 
 
 def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config: ReferenceConfig,
