@@ -719,3 +719,25 @@ def test_smoothed_height_spreads_a_landing_and_keeps_flights_ballistic(shipped):
     assert peak_rise(smoothed) < 0.8 * peak_rise(clip.qpos)
     with pytest.raises(ValueError, match="odd"):
         smooth_supported_height(body, clip.qpos, labels, clip.dt_s, 2)
+
+
+def test_a_smoothed_restart_starts_from_the_closest_fit_and_ends_when_it_comes_no_closer(shipped, tmp_path):
+    """deepmimic_run from the clip library, without held points: the first fit misses (96 N,
+    1.23x), its 90% polish misses by more, so the smoothed restart starts from the first fit;
+    it comes no closer (its ankle under the limit, its force over), which ends the restarts,
+    and the first fit is kept. Off, the cache digest is the one the stage had before."""
+    from npmp_studio.facade import DEFAULT_LIBRARY
+    from npmp_studio.references.stage import POLISH_OPTIMISE, ReferenceConfig, build_references, target_miss
+
+    assert ReferenceConfig(smoothed_restarts=0).digest() == ReferenceConfig().digest() != ReferenceConfig(smoothed_restarts=3).digest()
+    with pytest.raises(ValueError, match="smoothed_restarts"):
+        ReferenceConfig(smoothed_restarts=-1)
+    config = ReferenceConfig(retry_optimise=(), polish_optimise=POLISH_OPTIMISE[:1], smoothed_restarts=3)
+    report = build_references(DEFAULT_LIBRARY, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_run"],
+                              config=config, progress=False)["deepmimic_run"]
+    first, polish, *restarts = report["optimiser_tries"]
+    miss = lambda t: target_miss({"after": t})  # noqa: E731
+    assert first["optimiser_try"] == 0 and polish["polish_try"] == 1 and miss(polish) > miss(first) > 1.0
+    assert [r["smoothed_restart"] for r in restarts] == [1]  # no closer than the first fit: no second restart
+    assert miss(restarts[0]) >= miss(first) and restarts[0]["max_torque_ratio"] < first["max_torque_ratio"]
+    assert report["optimiser_try"] == 0 and "smoothed_restart" not in report

@@ -101,6 +101,13 @@ def quality_markdown(reports: dict[str, dict]) -> str:
             kept = [name for name in polished if _mark(reports[name], "polish_try")]
             summary.append(f"- Polished (a near miss after the retries, optimised again from its result): {len(polished)} "
                            f"clips; met both targets and kept on {len(kept)}" + (f": {', '.join(kept)}" if kept else ""))
+        smoothed = [name for name in retried if tried(reports[name], "smoothed_restart")]
+        if smoothed:
+            kept = [f"{name} (restart {_mark(reports[name], 'smoothed_restart')})" for name in smoothed
+                    if _mark(reports[name], "smoothed_restart")]
+            summary.append(f"- Smoothed restarts (polished again from the closest fit, its root height averaged over the "
+                           f"supported frames): {len(smoothed)} clips; the kept fit descends from one on {len(kept)}"
+                           + (f": {', '.join(kept)}" if kept else ""))
         minimaxed = [name for name in retried if tried(reports[name], "minimax_round")]
         if minimaxed:
             kept = [f"{name} (round {_mark(reports[name], 'minimax_round')})" for name in minimaxed
@@ -160,7 +167,9 @@ def _iterations_text(report: dict) -> str:
     text = f"{report['optimiser_iterations']}" + (f" (retry {kept})" if kept else "")
     minimax = _mark(report, "minimax_round")
     keypoint = _mark(report, "keypoint_polish_try")
-    return (text + (f" (polish {polish})" if polish else "") + (f" (minimax round {minimax})" if minimax else "")
+    restart = _mark(report, "smoothed_restart")
+    return (text + (f" (polish {polish})" if polish else "") + (f" (smoothed restart {restart})" if restart else "")
+            + (f" (minimax round {minimax})" if minimax else "")
             + (f" (keypoint polish {keypoint})" if keypoint else "")
             + (f" (its minimax round {_mark(report, 'keypoint_minimax_round')})" if _mark(report, "keypoint_minimax_round") else ""))
 

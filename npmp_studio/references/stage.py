@@ -340,7 +340,8 @@ def _best_at_speed(
     if target_miss(kept.report) <= POLISH_MAX_MISS:
         # With polish_from_closest, from the kept try first (the smaller change to a reference
         # experts may track), then from the closest.
-        starts = [best, closest] if config.polish_from_closest and closest is not best else [kept]
+        closest_is_kept = closest.report["optimiser_try"] == best.report["optimiser_try"]
+        starts = [best, closest] if config.polish_from_closest and not closest_is_kept else [kept]
         for start in starts:
             for index, settings in enumerate(config.polish_optimise):
                 if target_miss(best.report) <= 1.0:
@@ -360,8 +361,9 @@ def _best_at_speed(
                 tries.append({"smoothed_restart": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                               "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
                 carried = {"optimiser_try": nearest.report["optimiser_try"], "smoothed_restart": round_index}
-                if target_miss(result.report) < target_miss(nearest.report):
-                    nearest = dataclasses.replace(result, report={**result.report, **carried})
+                if target_miss(result.report) >= target_miss(nearest.report):
+                    break  # a restart from the same fit again would be the same fit
+                nearest = dataclasses.replace(result, report={**result.report, **carried})
                 if target_miss(result.report) <= 1.0:
                     best = nearest
                     break
@@ -371,8 +373,9 @@ def _best_at_speed(
                 tries.append({"minimax_round": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                               "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
                 if target_miss(result.report) <= 1.0:
+                    restart = {"smoothed_restart": kept.report["smoothed_restart"]} if "smoothed_restart" in kept.report else {}
                     best = dataclasses.replace(result, report={**result.report, "optimiser_try": kept.report["optimiser_try"],
-                                                               "minimax_round": round_index})
+                                                               **restart, "minimax_round": round_index})
                     break
     if config.keypoint_polish and target_miss(best.report) <= 1.0 and keypoint_rise_cm(best.report) > KEYPOINT_RISE_TARGET_CM:
         kept = best
@@ -387,7 +390,8 @@ def _best_at_speed(
             tries.append({"keypoint_polish_try": index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                           "max_torque_ratio": result.report["after"]["max_torque_ratio"], "keypoint_rise_cm": round(rise, 3),
                           "stance_float_share": result.report["after"]["stance_float_share"]})
-            carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "minimax_round") if key in kept.report}
+            carried = {key: kept.report[key] for key in ("optimiser_try", "polish_try", "smoothed_restart", "minimax_round")
+                       if key in kept.report}
             if target_miss(result.report) <= 1.0 and rise <= KEYPOINT_RISE_TARGET_CM and grounded(result):
                 best = dataclasses.replace(result, report={**result.report, "optimiser_try": 0, **carried,
                                                            "keypoint_polish_try": index})
@@ -553,7 +557,7 @@ def _cache_path(work_dir: Path, name: str, config: ReferenceConfig) -> Path:
     return work_dir / f"{name}.{config.digest()}.npz"
 
 
-EARLIER_BUILD_KEYS = ("optimiser_try", "optimiser_tries", "polish_try", "minimax_round", "keypoint_polish_try",
+EARLIER_BUILD_KEYS = ("optimiser_try", "optimiser_tries", "polish_try", "minimax_round", "smoothed_restart", "keypoint_polish_try",
                       "keypoint_minimax_round", "first_try_from", "earlier_build")
 """What a stored reference's report says of the build that made it (kept as ``earlier_build``
 when a later build starts from it)."""
