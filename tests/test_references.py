@@ -280,15 +280,15 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
     assert "keypoint_polish_try" not in first and first["residual_force_mean_n"] <= 50 and first["max_torque_ratio"] <= 1.2
     assert polished["keypoint_polish_try"] == tried["keypoint_polish_try"] == 1 and passes(polished) == (True, True, True)
     assert tried["keypoint_rise_cm"] == pytest.approx(keypoint_rise_cm(polished), abs=1e-3) and tried["keypoint_rise_cm"] < 1.0
-    # cmu_002_03 as shipped misses force and torque: never keypoint-polished.
-    missing = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["cmu_002_03"],
-                               config=on, progress=False, first_from=DEFAULT_REFERENCES)["cmu_002_03"]
+    # cmu_005_07_s1 as shipped misses force and torque: never keypoint-polished.
+    missing = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["cmu_005_07_s1"],
+                               config=on, progress=False, first_from=DEFAULT_REFERENCES)["cmu_005_07_s1"]
     assert not all(passes(missing)[:2]) and "optimiser_tries" not in missing
-    table = quality_markdown({**reports, "cmu_002_03": missing})
+    table = quality_markdown({**reports, "cmu_005_07_s1": missing})
     assert "- Keypoint polish (meeting force and torque, keypoints risen > 1.0 cm" in table
     assert "1 clips; met all three and kept on 1: cmu_005_12_s0 (try 1)" in table and "(keypoint polish 1)" in table
     assert "- Retried optimisation" not in quality_markdown(reports)  # a keypoint polish is not a retry
-    # cmu_002_03's shipped build retried and polished it: counted from its earlier build.
+    # cmu_005_07_s1's shipped build retried and polished it: counted from its earlier build.
     assert "- Retried optimisation (after a miss): 1 clips" in table and "- Polished (a near miss" in table
 
 
@@ -670,8 +670,8 @@ def test_held_on_floor_keeps_a_take_off_toe_down_so_that_its_push_counts(shipped
 
 
 def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_closest(shipped, tmp_path):
-    """cmu_002_03 as shipped (88 N, ankle 1.58x) with held points: the retry comes closer
-    (48 N) but misses, so it is not kept; with polish_from_closest the polish runs from the
+    """deepmimic_kick as shipped (122 N, 2.25x) with held points: the retry comes closer
+    (66 N, 1.58x) but misses, so it is not kept; with polish_from_closest the polish runs from the
     stored try and then from the retry (each try says which it polished), and the stored
     reference stays since none meets both targets."""
     from npmp_studio.facade import DEFAULT_REFERENCES
@@ -681,8 +681,8 @@ def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_clos
     assert config.digest() != ReferenceConfig(held_height_m=HELD_HEIGHT_M, polish_optimise=POLISH_OPTIMISE[:1]).digest()
     assert ReferenceConfig(minimax_torque_rows_only=False).digest() == ReferenceConfig().digest()
     assert ReferenceConfig(minimax_torque_rows_only=True).digest() != ReferenceConfig().digest()
-    report = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["cmu_002_03"],
-                              config=config, progress=False, first_from=DEFAULT_REFERENCES)["cmu_002_03"]
+    report = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_kick"],
+                              config=config, progress=False, first_from=DEFAULT_REFERENCES)["deepmimic_kick"]
     first, retry, *polishes = report["optimiser_tries"]
     assert first["optimiser_try"] == 0 and retry["optimiser_try"] == 1
     assert retry["residual_force_mean_n"] < 0.6 * first["residual_force_mean_n"] and retry["max_torque_ratio"] > 1.2
