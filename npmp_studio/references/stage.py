@@ -441,7 +441,7 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
 
 def _smoothed(body: Humanoid, clip: ReferenceTrajectory, result: ClipResult) -> ClipResult:
     """``result`` with its root height smoothed over its supported frames, as a start for a
-    polish (measured, so that ``_polish`` can carry its repair's report)."""
+    polish; its report is ``result``'s (``_polish`` takes only the repair's measurement from it)."""
     qpos = smooth_supported_height(body, result.qpos, result.contacts, clip.dt_s, SMOOTHED_HEIGHT_FRAMES)
     return dataclasses.replace(result, qpos=qpos)
 
