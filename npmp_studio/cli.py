@@ -81,6 +81,7 @@ def references(
     polish_from_closest: bool = False,
     minimax_torque_only: bool = False,
     smoothed_restarts: int = 0,
+    smoothed_height_frames: int = 3,
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
@@ -123,9 +124,11 @@ def references(
             keeps the pushing points down; off by default, changes those clips' references).
         smoothed_restarts: On a clip within twice the targets that still misses after the
             polishes: up to this many polishes from the closest fit so far with its root height
-            smoothed (3-frame average) over its supported frames, the minimax rounds then from
+            smoothed (a moving average) over its supported frames, the minimax rounds then from
             the closest (a local fit stops a landing within one frame; 0: off, changes those
             clips' references, as above).
+        smoothed_height_frames: The width (odd, frames) of the smoothed restarts' root-height
+            average (3 by default); a wider one spreads a landing's stop over more frames.
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
@@ -164,6 +167,10 @@ def references(
     if smoothed_restarts < 0:
         print(f"npmp-studio references: --smoothed-restarts must be 0 or more, got {smoothed_restarts}", file=sys.stderr)
         return 2
+    if smoothed_height_frames < 1 or smoothed_height_frames % 2 == 0:
+        print(f"npmp-studio references: --smoothed-height-frames must be a positive odd number, got {smoothed_height_frames}",
+              file=sys.stderr)
+        return 2
     if floating_support is not None and not (0.0 < floating_support < 1.0):
         print(f"npmp-studio references: --floating-support must be a height in metres in (0, 1), got {floating_support}",
               file=sys.stderr)
@@ -174,7 +181,7 @@ def references(
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
                                  held_height_m=HELD_HEIGHT_M if held_on_floor else None,
                                  polish_from_closest=polish_from_closest, minimax_torque_rows_only=minimax_torque_only,
-                                 smoothed_restarts=smoothed_restarts,
+                                 smoothed_restarts=smoothed_restarts, smoothed_height_frames=smoothed_height_frames,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))
     except ValueError as error:

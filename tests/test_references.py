@@ -732,6 +732,13 @@ def test_a_smoothed_restart_starts_from_the_closest_fit_and_ends_when_it_comes_n
     assert ReferenceConfig(smoothed_restarts=0).digest() == ReferenceConfig().digest() != ReferenceConfig(smoothed_restarts=3).digest()
     with pytest.raises(ValueError, match="smoothed_restarts"):
         ReferenceConfig(smoothed_restarts=-1)
+    # The average's width is part of the restarts' digest (3, the default, keeps the one it had as a
+    # constant) and changes nothing while the restarts are off.
+    assert ReferenceConfig(smoothed_height_frames=5).digest() == ReferenceConfig().digest()
+    assert (ReferenceConfig(smoothed_restarts=3, smoothed_height_frames=5).digest()
+            != ReferenceConfig(smoothed_restarts=3).digest() == ReferenceConfig(smoothed_restarts=3, smoothed_height_frames=3).digest())
+    with pytest.raises(ValueError, match="smoothed_height_frames"):
+        ReferenceConfig(smoothed_height_frames=4)
     config = ReferenceConfig(retry_optimise=(), polish_optimise=POLISH_OPTIMISE[:1], smoothed_restarts=3)
     report = build_references(DEFAULT_LIBRARY, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_run"],
                               config=config, progress=False)["deepmimic_run"]

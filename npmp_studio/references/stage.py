@@ -106,7 +106,8 @@ the grounded fits, tried after them, left the others as they were."""
 SMOOTHED_RESTART_SETTINGS = OptimiseConfig(flight_root_n=2.0, max_damping=1e10, torque_limit_fraction=0.9)
 """The fit of each smoothed restart: the first polish's (joints asked to stay at 90%)."""
 SMOOTHED_HEIGHT_FRAMES = 3
-"""The moving average's width (frames) of ``smooth_supported_height`` in a smoothed restart."""
+"""The default width (frames) of ``smooth_supported_height``'s moving average in a smoothed
+restart (``ReferenceConfig.smoothed_height_frames``)."""
 
 HELD_HEIGHT_M = 0.02
 """With ``--held-on-floor``: every fit keeps the sole points it lets push within this of the
@@ -169,6 +170,9 @@ class ReferenceConfig:
     built with). The local fits stop at a landing or take-off frame whose vertical acceleration
     (30 m/s^2 in one frame) needs a joint at 1.3-1.5x its limit, although spreading it over its
     neighbours would not (docs/RESULTS.md, "Smoothed restarts")."""
+    smoothed_height_frames: int = SMOOTHED_HEIGHT_FRAMES
+    """The width (odd, frames) of the root-height average a smoothed restart starts from: a
+    wider one spreads a landing's stop over more of the frames after it."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -181,6 +185,8 @@ class ReferenceConfig:
         object.__setattr__(self, "time_scales", scales)
         if self.smoothed_restarts < 0:
             raise ValueError(f"smoothed_restarts must be 0 or more, got {self.smoothed_restarts}")
+        if self.smoothed_height_frames < 1 or self.smoothed_height_frames % 2 == 0:
+            raise ValueError(f"smoothed_height_frames must be a positive odd number, got {self.smoothed_height_frames}")
         if self.held_height_m is not None and not (0.0 < self.held_height_m < 0.1):
             raise ValueError(f"held_height_m must be a height in metres in (0, 0.1), got {self.held_height_m}")
 
@@ -196,11 +202,12 @@ class ReferenceConfig:
             del settings["minimax_torque_rows_only"]  # off: what the stage did before it existed
         if not settings["polish_from_closest"]:
             del settings["polish_from_closest"]  # off: what the stage did before it existed
+        frames = settings.pop("smoothed_height_frames")  # in the restarts' entry (the one it had as a constant)
         if not settings["smoothed_restarts"]:
             del settings["smoothed_restarts"]  # off: what the stage did before it existed
         else:
             settings["smoothed_restart"] = [_without_held_height(dataclasses.asdict(SMOOTHED_RESTART_SETTINGS)),
-                                            SMOOTHED_HEIGHT_FRAMES, "from the closest"]
+                                            frames, "from the closest"]
         if settings["time_scales"] == (1.0,):
             # What the stage did before time scaling existed: cached results stay valid.
             del settings["time_scales"]
@@ -357,7 +364,8 @@ def _best_at_speed(
                                                                "polish_try": index + 1})
         if target_miss(best.report) > 1.0 and config.smoothed_restarts > 0:
             for round_index in range(1, config.smoothed_restarts + 1):
-                result = _polish(body, clip, _smoothed(body, clip, nearest), config, SMOOTHED_RESTART_SETTINGS)
+                result = _polish(body, clip, _smoothed(body, clip, nearest, config.smoothed_height_frames), config,
+                                 SMOOTHED_RESTART_SETTINGS)
                 tries.append({"smoothed_restart": round_index, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                               "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
                 carried = {"optimiser_try": nearest.report["optimiser_try"], "smoothed_restart": round_index}
@@ -439,10 +447,11 @@ def _polish(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult, config:
     return _finish(body, clip, labels, polished, kept.report["after_repair"], costs, rejected=False)
 
 
-def _smoothed(body: Humanoid, clip: ReferenceTrajectory, result: ClipResult) -> ClipResult:
-    """``result`` with its root height smoothed over its supported frames, as a start for a
-    polish; its report is ``result``'s (``_polish`` takes only the repair's measurement from it)."""
-    qpos = smooth_supported_height(body, result.qpos, result.contacts, clip.dt_s, SMOOTHED_HEIGHT_FRAMES)
+def _smoothed(body: Humanoid, clip: ReferenceTrajectory, result: ClipResult, frames: int) -> ClipResult:
+    """``result`` with its root height averaged over ``frames`` frames on its supported frames,
+    as a start for a polish; its report is ``result``'s (``_polish`` takes only the repair's
+    measurement from it)."""
+    qpos = smooth_supported_height(body, result.qpos, result.contacts, clip.dt_s, frames)
     return dataclasses.replace(result, qpos=qpos)
 
 
