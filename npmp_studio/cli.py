@@ -80,6 +80,7 @@ def references(
     held_on_floor: bool = False,
     polish_from_closest: bool = False,
     minimax_torque_only: bool = False,
+    minimax_force: bool = False,
     smoothed_restarts: int = 0,
     smoothed_height_frames: int = 3,
     retry: bool = True,
@@ -122,6 +123,9 @@ def references(
         minimax_torque_only: The minimax rounds weigh up only the torque rows of the frames over
             the limit, not their root and sole-point rows too (use with --held-on-floor, which
             keeps the pushing points down; off by default, changes those clips' references).
+        minimax_force: The minimax rounds also weigh up the root-wrench rows of the frames whose
+            residual force is over 100 N, round by round: for near misses that miss on force with
+            their joints under the limit (off by default, changes those clips' references).
         smoothed_restarts: On a clip within twice the targets that still misses after the
             polishes: up to this many polishes from the closest fit so far with its root height
             smoothed (a moving average) over its supported frames, the minimax rounds then from
@@ -181,6 +185,7 @@ def references(
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
                                  held_height_m=HELD_HEIGHT_M if held_on_floor else None,
                                  polish_from_closest=polish_from_closest, minimax_torque_rows_only=minimax_torque_only,
+                                 minimax_force=minimax_force,
                                  smoothed_restarts=smoothed_restarts, smoothed_height_frames=smoothed_height_frames,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))

@@ -173,6 +173,35 @@ def test_torque_weights_lower_the_frames_they_weigh_up():
         optimise(body, qpos, DT, labels, targets, stiff, torque_weights=weights[:-1])
 
 
+def test_root_weights_lower_the_residual_force_of_the_frames_they_weigh_up():
+    """A standing body whose root jumps 3 cm up for one frame falls back faster than gravity,
+    which no foot can pull: a fit held close to its keypoints leaves hundreds of newtons on the
+    root there; the same fit with those frames' root rows weighed up 30x smooths the jump away:
+    what each round of ``minimax_force`` does to the frames the measurement finds over 100 N."""
+    from npmp_studio.references.optimise import OptimiseConfig, optimise
+    from npmp_studio.references.repair import repair
+    from npmp_studio.references.stage import MINIMAX_FORCE_OVER_N
+
+    body = load_humanoid()
+    qpos = _standing(16)
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    qpos[8, 2] += 0.03
+    _, targets = repair(body, qpos, labels, DT)
+    stiff = OptimiseConfig(iterations=20, keypoint_m=0.0005, posture_rad=0.005)
+    plain, _ = optimise(body, qpos, DT, labels, targets, stiff)
+    plain_force = inverse_dynamics(body, plain, DT, labels).residual_force_n
+    heavy = plain_force > MINIMAX_FORCE_OVER_N
+    heavy[[0, -1]] = False
+    assert heavy.any()
+    root_weights = np.where(heavy, 30.0, 1.0)
+    weighted, _ = optimise(body, qpos, DT, labels, targets, stiff, root_weights=root_weights)
+    weighted_force = inverse_dynamics(body, weighted, DT, labels).residual_force_n
+    assert weighted_force[heavy].max() < 0.5 * plain_force[heavy].max()
+    assert weighted_force[1:-1].mean() < plain_force[1:-1].mean()
+    with pytest.raises(ValueError, match="root_weights"):
+        optimise(body, qpos, DT, labels, targets, stiff, root_weights=root_weights[:-1])
+
+
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
     from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import POLISH_MAX_MISS, ReferenceConfig, build_references, target_miss

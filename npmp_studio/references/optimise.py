@@ -89,6 +89,7 @@ class _Problem:
     config: OptimiseConfig
     torque_weights: np.ndarray | None = None  # (T, joints) multipliers of the torque rows; None: all 1
     weigh_root_and_soles: bool = True  # a weighed-up frame's root and sole rows weigh up with its torque rows
+    root_weights: np.ndarray | None = None  # (T,) multipliers of the root-wrench rows; None: all 1
 
     def __post_init__(self):
         self.model = _dynamics_model(self.body)
@@ -175,6 +176,8 @@ class _Problem:
                     # A joint over its limit at t is the root wrench and the joints together: the
                     # measurement's contact forces trade one for the other, so both rows weigh more.
                     root_n = root_n / float(self.torque_weights[t].max())
+                if self.root_weights is not None:
+                    root_n = root_n / float(self.root_weights[t])
                 root = (needed[:6] - supplied[:6]) / root_n
                 residual.append(root)
                 add_block(6,
@@ -274,12 +277,14 @@ def optimise(
     keypoints: np.ndarray | None = None,
     torque_weights: np.ndarray | None = None,
     weigh_root_and_soles: bool = True,
+    root_weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     """Optimised ``qpos (T, nq)`` and the total cost per iteration. ``keypoints (T, 18, 3)``
     are what the body's keypoints should stay near (default: the input's own).
     ``torque_weights (T, joints)`` multiply the torque-limit residuals frame by frame and joint
     by joint (the minimax polish raises them where a joint stays over its limit), and with
-    ``weigh_root_and_soles`` the frame's root-wrench and sole-point rows by its largest weight."""
+    ``weigh_root_and_soles`` the frame's root-wrench and sole-point rows by its largest weight;
+    ``root_weights (T,)`` multiply the root-wrench rows frame by frame (on top of that)."""
     from npmp_studio.references.repair import keypoint_targets
 
     keypoints = keypoint_targets(body, qpos, keypoints)
@@ -287,8 +292,10 @@ def optimise(
     stance_points = [[point for point, _ in sole_targets[t]] for t in range(len(qpos))]
     if torque_weights is not None and torque_weights.shape != (len(qpos), body.num_joints):
         raise ValueError(f"torque_weights must be (frames, joints) = ({len(qpos)}, {body.num_joints}), got {torque_weights.shape}")
+    if root_weights is not None and root_weights.shape != (len(qpos),):
+        raise ValueError(f"root_weights must be (frames,) = ({len(qpos)},), got {root_weights.shape}")
     problem = _Problem(body, qpos.copy(), dt_s, keypoints, sole_targets, stance_points, config, torque_weights,
-                       weigh_root_and_soles)
+                       weigh_root_and_soles, root_weights)
     current = qpos.copy()
     forces = _initial_forces(problem, current)
     residual, jac = problem.evaluate(current, forces, True)

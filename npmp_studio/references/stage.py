@@ -85,6 +85,10 @@ MINIMAX_OVER = 1.1
 of the actuator's limit (a margin under the 1.2 target)."""
 MINIMAX_GROWTH = 10.0
 """...by this factor each round, so a joint that stays over its limit weighs ever more."""
+MINIMAX_FORCE_OVER_N = 100.0
+"""With ``ReferenceConfig.minimax_force``, the rounds also weigh up the root-wrench rows of the
+frames whose measured residual force is above this (twice the mean target), by
+``MINIMAX_GROWTH`` a round."""
 
 KEYPOINT_POLISH = (
     OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.01),
@@ -162,6 +166,12 @@ class ReferenceConfig:
     first built with). A retry that comes close but misses is not kept, so without this a clip
     whose first try is far off (beyond ``POLISH_MAX_MISS``) is never polished, however close
     its retry came (docs/RESULTS.md, "Held points off the floor")."""
+    minimax_force: bool = False
+    """The minimax rounds also weigh up the root-wrench rows of the frames whose residual force
+    the measurement finds above ``MINIMAX_FORCE_OVER_N``, round by round (False: the rounds go
+    after the joints only, what the shipped library was first built with). The near misses
+    the smoothed restarts left have their joints at or under the limit and 51-75 N of force,
+    which rounds aimed at the joints never go after (docs/RESULTS.md, "Force rounds")."""
     smoothed_restarts: int = 0
     """On a clip within ``POLISH_MAX_MISS`` that still misses after the polishes: up to this
     many restarts, each polishing (at ``SMOOTHED_RESTART_SETTINGS``) the closest fit so far with
@@ -200,6 +210,10 @@ class ReferenceConfig:
             settings = _without_held_height(settings)
         if not settings["minimax_torque_rows_only"]:
             del settings["minimax_torque_rows_only"]  # off: what the stage did before it existed
+        if not settings["minimax_force"]:
+            del settings["minimax_force"]  # off: what the stage did before it existed
+        else:
+            settings["minimax_force"] = [MINIMAX_FORCE_OVER_N, MINIMAX_GROWTH]
         if not settings["polish_from_closest"]:
             del settings["polish_from_closest"]  # off: what the stage did before it existed
         frames = settings.pop("smoothed_height_frames")  # in the restarts' entry (the one it had as a constant)
@@ -475,17 +489,23 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
     latest = best = kept.qpos
     best_miss = target_miss(kept.report)
     weights = np.ones((len(best), body.num_joints))
+    root_weights = np.ones(len(best)) if config.minimax_force else None
     for _ in range(config.minimax_rounds):
-        ratio = inverse_dynamics(body, latest, clip.dt_s, labels).torque_ratio
-        over = ratio > MINIMAX_OVER
+        measured = inverse_dynamics(body, latest, clip.dt_s, labels)
+        over = measured.torque_ratio > MINIMAX_OVER
         over[[0, -1]] = False  # the edge frames have no acceleration of their own; not measured
-        if not over.any():
+        heavy = measured.residual_force_n > MINIMAX_FORCE_OVER_N
+        heavy[[0, -1]] = False
+        if not over.any() and not (config.minimax_force and heavy.any()):
             return
         weights[over] *= MINIMAX_GROWTH
+        if root_weights is not None:
+            root_weights[heavy] *= MINIMAX_GROWTH
         # From the best round so far: a round that missed by more is not built on, but the
         # frames it put over the limit keep their weight.
         latest, costs = optimise(body, best, clip.dt_s, labels, targets, config.fit(settings), keypoints=mocap,
-                                 torque_weights=weights, weigh_root_and_soles=not config.minimax_torque_rows_only)
+                                 torque_weights=weights, weigh_root_and_soles=not config.minimax_torque_rows_only,
+                                 root_weights=root_weights)
         if config.repair.ballistic:
             latest = make_ballistic(body, latest, labels, clip.dt_s)
         result = _finish(body, clip, labels, latest, kept.report["after_repair"], costs, rejected=False)
