@@ -80,7 +80,7 @@ def references(
     held_on_floor: bool = False,
     polish_from_closest: bool = False,
     minimax_torque_only: bool = False,
-    minimax_force: bool = False,
+    minimax_force: float | None = None,
     smoothed_restarts: int = 0,
     smoothed_height_frames: int = 3,
     retry: bool = True,
@@ -123,9 +123,10 @@ def references(
         minimax_torque_only: The minimax rounds weigh up only the torque rows of the frames over
             the limit, not their root and sole-point rows too (use with --held-on-floor, which
             keeps the pushing points down; off by default, changes those clips' references).
-        minimax_force: The minimax rounds also weigh up the root-wrench rows of the frames whose
-            residual force is over 100 N, round by round: for near misses that miss on force with
-            their joints under the limit (off by default, changes those clips' references).
+        minimax_force: Newtons (e.g. ``60``): the minimax rounds also weigh up the root-wrench rows
+            of the frames whose residual force is over this, round by round: for near misses that
+            miss on force with their joints under the limit (off by default, changes those clips'
+            references).
         smoothed_restarts: On a clip within twice the targets that still misses after the
             polishes: up to this many polishes from the closest fit so far with its root height
             smoothed (a moving average) over its supported frames, the minimax rounds then from
@@ -171,6 +172,9 @@ def references(
     if smoothed_restarts < 0:
         print(f"npmp-studio references: --smoothed-restarts must be 0 or more, got {smoothed_restarts}", file=sys.stderr)
         return 2
+    if minimax_force is not None and not (minimax_force > 0):
+        print(f"npmp-studio references: --minimax-force must be a force in newtons > 0, got {minimax_force}", file=sys.stderr)
+        return 2
     if smoothed_height_frames < 1 or smoothed_height_frames % 2 == 0:
         print(f"npmp-studio references: --smoothed-height-frames must be a positive odd number, got {smoothed_height_frames}",
               file=sys.stderr)
@@ -185,7 +189,7 @@ def references(
                                  keypoint_polish=KEYPOINT_POLISH if keypoint_polish else (),
                                  held_height_m=HELD_HEIGHT_M if held_on_floor else None,
                                  polish_from_closest=polish_from_closest, minimax_torque_rows_only=minimax_torque_only,
-                                 minimax_force=minimax_force,
+                                 minimax_force_over_n=minimax_force,
                                  smoothed_restarts=smoothed_restarts, smoothed_height_frames=smoothed_height_frames,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))

@@ -89,6 +89,8 @@ def test_references_refuses_bad_settings_before_any_work(tmp_path, capsys):
     assert "--time-scale" in capsys.readouterr().err
     assert main(["references", "--smoothed-height-frames", "4", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
     assert "--smoothed-height-frames must be a positive odd number, got 4" in capsys.readouterr().err
+    assert main(["references", "--minimax-force", "-5", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
+    assert "--minimax-force must be a force in newtons > 0, got -5" in capsys.readouterr().err
     assert not out.exists()
 
 

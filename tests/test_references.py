@@ -177,7 +177,7 @@ def test_root_weights_lower_the_residual_force_of_the_frames_they_weigh_up():
     """A standing body whose root jumps 3 cm up for one frame falls back faster than gravity,
     which no foot can pull: a fit held close to its keypoints leaves hundreds of newtons on the
     root there; the same fit with those frames' root rows weighed up 30x smooths the jump away:
-    what each round of ``minimax_force`` does to the frames the measurement finds over 100 N."""
+    what each round of ``minimax_force_over_n`` does to the frames the measurement finds over it."""
     from npmp_studio.references.optimise import OptimiseConfig, optimise
     from npmp_studio.references.repair import repair
     from npmp_studio.references.stage import MINIMAX_FORCE_OVER_N

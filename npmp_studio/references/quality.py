@@ -134,6 +134,11 @@ def quality_markdown(reports: dict[str, dict]) -> str:
     held = sorted(name for name, r in reports.items() if "held_height_m" in r)
     if held:
         summary.append(f"- Made with held points on the floor (sole points that push kept within 2 cm of it): {', '.join(held)}")
+    forced = sorted(f"{name} (round {_mark(r, 'minimax_round') or _mark(r, 'keypoint_minimax_round')}, over {r['minimax_force_over_n']:g} N)"
+                    for name, r in reports.items() if "minimax_force_over_n" in r)
+    if forced:
+        summary.append("- Made with force rounds (the minimax rounds also weighed up the root rows of the frames over a "
+                       f"force): {', '.join(forced)}")
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
 
 

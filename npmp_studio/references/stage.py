@@ -86,9 +86,8 @@ of the actuator's limit (a margin under the 1.2 target)."""
 MINIMAX_GROWTH = 10.0
 """...by this factor each round, so a joint that stays over its limit weighs ever more."""
 MINIMAX_FORCE_OVER_N = 100.0
-"""With ``ReferenceConfig.minimax_force``, the rounds also weigh up the root-wrench rows of the
-frames whose measured residual force is above this (twice the mean target), by
-``MINIMAX_GROWTH`` a round."""
+"""The default of ``ReferenceConfig.minimax_force_over_n`` (``--minimax-force`` without a
+value): twice the mean force target."""
 
 KEYPOINT_POLISH = (
     OptimiseConfig(flight_root_n=2.0, max_damping=1e10, keypoint_m=0.01),
@@ -166,10 +165,10 @@ class ReferenceConfig:
     first built with). A retry that comes close but misses is not kept, so without this a clip
     whose first try is far off (beyond ``POLISH_MAX_MISS``) is never polished, however close
     its retry came (docs/RESULTS.md, "Held points off the floor")."""
-    minimax_force: bool = False
-    """The minimax rounds also weigh up the root-wrench rows of the frames whose residual force
-    the measurement finds above ``MINIMAX_FORCE_OVER_N``, round by round (False: the rounds go
-    after the joints only, what the shipped library was first built with). The near misses
+    minimax_force_over_n: float | None = None
+    """Newtons: the minimax rounds also weigh up (by ``MINIMAX_GROWTH`` a round) the root-wrench
+    rows of the frames whose residual force the measurement finds above this (None: the rounds
+    go after the joints only, what the shipped library was first built with). The near misses
     the smoothed restarts left have their joints at or under the limit and 51-75 N of force,
     which rounds aimed at the joints never go after (docs/RESULTS.md, "Force rounds")."""
     smoothed_restarts: int = 0
@@ -195,6 +194,8 @@ class ReferenceConfig:
         object.__setattr__(self, "time_scales", scales)
         if self.smoothed_restarts < 0:
             raise ValueError(f"smoothed_restarts must be 0 or more, got {self.smoothed_restarts}")
+        if self.minimax_force_over_n is not None and not (np.isfinite(self.minimax_force_over_n) and self.minimax_force_over_n > 0):
+            raise ValueError(f"minimax_force_over_n must be a force in newtons > 0, got {self.minimax_force_over_n}")
         if self.smoothed_height_frames < 1 or self.smoothed_height_frames % 2 == 0:
             raise ValueError(f"smoothed_height_frames must be a positive odd number, got {self.smoothed_height_frames}")
         if self.held_height_m is not None and not (0.0 < self.held_height_m < 0.1):
@@ -210,10 +211,9 @@ class ReferenceConfig:
             settings = _without_held_height(settings)
         if not settings["minimax_torque_rows_only"]:
             del settings["minimax_torque_rows_only"]  # off: what the stage did before it existed
-        if not settings["minimax_force"]:
-            del settings["minimax_force"]  # off: what the stage did before it existed
-        else:
-            settings["minimax_force"] = [MINIMAX_FORCE_OVER_N, MINIMAX_GROWTH]
+        force_over_n = settings.pop("minimax_force_over_n")
+        if force_over_n is not None:  # off: what the stage did before it existed
+            settings["minimax_force"] = [force_over_n, MINIMAX_GROWTH]
         if not settings["polish_from_closest"]:
             del settings["polish_from_closest"]  # off: what the stage did before it existed
         frames = settings.pop("smoothed_height_frames")  # in the restarts' entry (the one it had as a constant)
@@ -489,14 +489,15 @@ def _polish_minimax(body: Humanoid, clip: ReferenceTrajectory, kept: ClipResult,
     latest = best = kept.qpos
     best_miss = target_miss(kept.report)
     weights = np.ones((len(best), body.num_joints))
-    root_weights = np.ones(len(best)) if config.minimax_force else None
+    force_over_n = config.minimax_force_over_n
+    root_weights = None if force_over_n is None else np.ones(len(best))
     for _ in range(config.minimax_rounds):
         measured = inverse_dynamics(body, latest, clip.dt_s, labels)
         over = measured.torque_ratio > MINIMAX_OVER
         over[[0, -1]] = False  # the edge frames have no acceleration of their own; not measured
-        heavy = measured.residual_force_n > MINIMAX_FORCE_OVER_N
+        heavy = measured.residual_force_n > (np.inf if force_over_n is None else force_over_n)
         heavy[[0, -1]] = False
-        if not over.any() and not (config.minimax_force and heavy.any()):
+        if not over.any() and not heavy.any():
             return
         weights[over] *= MINIMAX_GROWTH
         if root_weights is not None:
@@ -719,6 +720,9 @@ def build_references(
             result = dataclasses.replace(result, report={**result.report, "planted_speed_m_s": config.contacts.planted_speed_m_s})
         if config.held_height_m is not None:  # fitted with pushing sole points held near the floor
             result = dataclasses.replace(result, report={**result.report, "held_height_m": config.held_height_m})
+        if config.minimax_force_over_n is not None and (result.report.get("minimax_round") or result.report.get("keypoint_minimax_round")):
+            # kept from a minimax round that weighed up the root rows of the frames over this force
+            result = dataclasses.replace(result, report={**result.report, "minimax_force_over_n": config.minimax_force_over_n})
         report = clip.info.report
         notes = {**(report.notes if report else {}), "references": result.report}
         new_report = dataclasses.replace(report, notes=notes) if report else None
