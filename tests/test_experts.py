@@ -338,7 +338,7 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     from npmp_studio.experts.stage import atomic_savez
 
     require_data()
-    # 48 steps; its expert falls in 5% of the reported rollouts at noise 0.1, open loop in all.
+    # 48 steps; its expert never falls in the reported rollouts at noise 0.1, open loop in 70%.
     # Its nominal without weights of its own (if tuning gave it some), so its law is the default's.
     clip, nominals = "deepmimic_dance_a", tmp_path / "nominals"
     with np.load(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz") as shipped_nominal:

@@ -698,12 +698,15 @@ def test_held_on_floor_keeps_a_take_off_toe_down_so_that_its_push_counts(shipped
     assert "- Made with held points on the floor (sole points that push kept within 2 cm of it): deepmimic_jog" in table
 
 
+BEFORE_FORCE_ROUNDS = Path(__file__).parent / "data" / "deepmimic_kick_before_force_rounds.h5"
+"""deepmimic_kick's stored reference as the library held it before force rounds let it through."""
+
+
 def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_closest(shipped, tmp_path):
-    """deepmimic_kick as shipped (122 N, 2.25x) with held points: the retry comes closer
-    (66 N, 1.58x) but misses, so it is not kept; with polish_from_closest the polish runs from the
-    stored try and then from the retry (each try says which it polished), and the stored
-    reference stays since none meets both targets."""
-    from npmp_studio.facade import DEFAULT_REFERENCES
+    """deepmimic_kick as shipped before force rounds (122 N, 2.25x) with held points: the retry
+    comes closer (66 N, 1.58x) but misses, so it is not kept; with polish_from_closest the polish
+    runs from the stored try and then from the retry (each try says which it polished), and the
+    stored reference stays since none meets both targets."""
     from npmp_studio.references.stage import HELD_HEIGHT_M, POLISH_OPTIMISE, ReferenceConfig, build_references
 
     config = ReferenceConfig(held_height_m=HELD_HEIGHT_M, polish_from_closest=True, polish_optimise=POLISH_OPTIMISE[:1])
@@ -711,7 +714,7 @@ def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_clos
     assert ReferenceConfig(minimax_torque_rows_only=False).digest() == ReferenceConfig().digest()
     assert ReferenceConfig(minimax_torque_rows_only=True).digest() != ReferenceConfig().digest()
     report = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["deepmimic_kick"],
-                              config=config, progress=False, first_from=DEFAULT_REFERENCES)["deepmimic_kick"]
+                              config=config, progress=False, first_from=BEFORE_FORCE_ROUNDS)["deepmimic_kick"]
     first, retry, *polishes = report["optimiser_tries"]
     assert first["optimiser_try"] == 0 and retry["optimiser_try"] == 1
     assert retry["residual_force_mean_n"] < 0.6 * first["residual_force_mean_n"] and retry["max_torque_ratio"] > 1.2
