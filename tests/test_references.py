@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import mujoco
@@ -202,6 +203,19 @@ def test_root_weights_lower_the_residual_force_of_the_frames_they_weigh_up():
         optimise(body, qpos, DT, labels, targets, stiff, root_weights=root_weights[:-1])
 
 
+def test_the_quality_table_names_the_clips_made_with_force_rounds():
+    """The shipped report: the four clips force rounds let through say so, with their round and
+    threshold; a clip made without them is not listed."""
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.quality import quality_markdown
+
+    reports = json.loads(DEFAULT_REFERENCES.with_name("references_report.json").read_text())["clips"]
+    table = quality_markdown({name: reports[name] for name in ("deepmimic_kick", "deepmimic_dance_spin", "deepmimic_walk")})
+    assert ("- Made with force rounds (the minimax rounds also weighed up the root rows of the frames over a force): "
+            "deepmimic_dance_spin (round 2, over 60 N), deepmimic_kick (round 2, over 100 N)") in table
+    assert "force rounds" not in quality_markdown({"deepmimic_walk": reports["deepmimic_walk"]})
+
+
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):
     from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import POLISH_MAX_MISS, ReferenceConfig, build_references, target_miss
@@ -324,8 +338,6 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
 def test_merge_replaces_the_clips_made_and_keeps_the_others_and_their_report(shipped, tmp_path):
     """``merge``: the clips made replace their namesakes in an existing library and report, the
     rest stay as they were; a clip made with floating support or planted feet says so in its report."""
-    import json
-
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.facade import DEFAULT_REFERENCES, build_references
     from npmp_studio.references.contacts import PLANTED_SPEED_M_S, ContactConfig
