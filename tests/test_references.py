@@ -306,7 +306,6 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
 
 
 def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_the_targets(shipped, tmp_path):
-    from npmp_studio.facade import DEFAULT_REFERENCES
     from npmp_studio.references.quality import keypoint_rise_cm, passes, quality_markdown
     from npmp_studio.references.stage import KEYPOINT_POLISH, ReferenceConfig, build_references
 
@@ -323,15 +322,15 @@ def test_the_keypoint_polish_brings_a_clip_back_to_the_mocap_only_when_it_keeps_
     assert "keypoint_polish_try" not in first and first["residual_force_mean_n"] <= 50 and first["max_torque_ratio"] <= 1.2
     assert polished["keypoint_polish_try"] == tried["keypoint_polish_try"] == 1 and passes(polished) == (True, True, True)
     assert tried["keypoint_rise_cm"] == pytest.approx(keypoint_rise_cm(polished), abs=1e-3) and tried["keypoint_rise_cm"] < 1.0
-    # cmu_005_07_s1 as shipped misses force and torque: never keypoint-polished.
+    # cmu_005_07_s1 as stored before force rounds misses force and torque: never keypoint-polished.
     missing = build_references(shipped.library_path, tmp_path / "run.h5", work_dir=tmp_path / "work", names=["cmu_005_07_s1"],
-                               config=on, progress=False, first_from=DEFAULT_REFERENCES)["cmu_005_07_s1"]
+                               config=on, progress=False, first_from=BEFORE_FORCE_ROUNDS)["cmu_005_07_s1"]
     assert not all(passes(missing)[:2]) and "optimiser_tries" not in missing
     table = quality_markdown({**reports, "cmu_005_07_s1": missing})
     assert "- Keypoint polish (meeting force and torque, keypoints risen > 1.0 cm" in table
     assert "1 clips; met all three and kept on 1: cmu_005_12_s0 (try 1)" in table and "(keypoint polish 1)" in table
     assert "- Retried optimisation" not in quality_markdown(reports)  # a keypoint polish is not a retry
-    # cmu_005_07_s1's shipped build retried and polished it: counted from its earlier build.
+    # cmu_005_07_s1's stored build retried and polished it: counted from its earlier build.
     assert "- Retried optimisation (after a miss): 1 clips" in table and "- Polished (a near miss" in table
 
 
@@ -710,8 +709,9 @@ def test_held_on_floor_keeps_a_take_off_toe_down_so_that_its_push_counts(shipped
     assert "- Made with held points on the floor (sole points that push kept within 2 cm of it): deepmimic_jog" in table
 
 
-BEFORE_FORCE_ROUNDS = Path(__file__).parent / "data" / "deepmimic_kick_before_force_rounds.h5"
-"""deepmimic_kick's stored reference as the library held it before force rounds let it through."""
+BEFORE_FORCE_ROUNDS = Path(__file__).parent / "data" / "before_force_rounds.h5"
+"""deepmimic_kick's and cmu_005_07_s1's stored references as the library held them before force
+rounds let them through."""
 
 
 def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_closest(shipped, tmp_path):
