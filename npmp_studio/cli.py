@@ -83,6 +83,7 @@ def references(
     minimax_force: float | None = None,
     smoothed_restarts: int = 0,
     smoothed_height_frames: int = 3,
+    polish_max_miss: float = 2.0,
     retry: bool = True,
     polish: bool = True,
     minimax_rounds: int = 0,
@@ -134,6 +135,10 @@ def references(
             clips' references, as above).
         smoothed_height_frames: The width (odd, frames) of the smoothed restarts' root-height
             average (3 by default); a wider one spreads a landing's stop over more frames.
+        polish_max_miss: Only clips whose closest try misses the targets by at most this factor
+            (the larger of force / 50 N and worst joint / 120%) get the polishes, smoothed restarts
+            and minimax rounds (2 by default; e.g. ``4`` lets the force rounds try a clip at 150 N
+            with its joints under the limit; changes those clips' references).
         retry: On a clip that misses the force or torque target, optimise again with flights
             held ballistic inside the fit and a wider damping range, and keep that if it meets
             both targets (``--no-retry``: the first optimisation only).
@@ -179,6 +184,10 @@ def references(
         print(f"npmp-studio references: --smoothed-height-frames must be a positive odd number, got {smoothed_height_frames}",
               file=sys.stderr)
         return 2
+    if not (polish_max_miss >= 1.0 and polish_max_miss < float("inf")):
+        print(f"npmp-studio references: --polish-max-miss must be a factor of the targets >= 1, got {polish_max_miss}",
+              file=sys.stderr)
+        return 2
     if floating_support is not None and not (0.0 < floating_support < 1.0):
         print(f"npmp-studio references: --floating-support must be a height in metres in (0, 1), got {floating_support}",
               file=sys.stderr)
@@ -191,6 +200,7 @@ def references(
                                  polish_from_closest=polish_from_closest, minimax_torque_rows_only=minimax_torque_only,
                                  minimax_force_over_n=minimax_force,
                                  smoothed_restarts=smoothed_restarts, smoothed_height_frames=smoothed_height_frames,
+                                 polish_max_miss=polish_max_miss,
                                  contacts=ContactConfig(floating_support_m=floating_support,
                                                         planted_speed_m_s=PLANTED_SPEED_M_S if planted_feet else None))
     except ValueError as error:

@@ -735,6 +735,34 @@ def test_polish_from_closest_polishes_the_kept_try_then_the_retry_that_came_clos
     assert report["held_height_m"] == HELD_HEIGHT_M
 
 
+def test_polish_max_miss_lets_a_clip_beyond_twice_the_targets_be_polished(shipped, tmp_path):
+    """deepmimic_kick as stored before force rounds misses its targets by 2.4x (122 N): beyond the
+    default gate (2x) nothing runs after its first try; with the gate at 3x the polish runs from
+    it. The default's digest is the one the stage had before the gate was an option."""
+    import dataclasses
+
+    from npmp_studio.references.stage import POLISH_MAX_MISS, POLISH_OPTIMISE, ReferenceConfig, build_references, target_miss
+
+    gated = ReferenceConfig(retry_optimise=(), polish_optimise=POLISH_OPTIMISE[:1])
+    opened = dataclasses.replace(gated, polish_max_miss=3.0)
+    assert dataclasses.replace(gated, polish_max_miss=POLISH_MAX_MISS).digest() == gated.digest() != opened.digest()
+    with pytest.raises(ValueError, match="polish_max_miss"):
+        ReferenceConfig(polish_max_miss=0.9)
+    kwargs = dict(names=["deepmimic_kick"], progress=False, first_from=BEFORE_FORCE_ROUNDS)
+    first = build_references(shipped.library_path, tmp_path / "gated.h5", work_dir=tmp_path / "gated", config=gated,
+                             **kwargs)["deepmimic_kick"]
+    assert POLISH_MAX_MISS < target_miss(first) < 3.0
+    assert "optimiser_tries" not in first and "polish_max_miss" not in first  # the first try alone
+    report = build_references(shipped.library_path, tmp_path / "opened.h5", work_dir=tmp_path / "opened", config=opened,
+                              **kwargs)["deepmimic_kick"]
+    stored, polish = report["optimiser_tries"]
+    assert stored == {"optimiser_try": 0, "residual_force_mean_n": first["after"]["residual_force_mean_n"],
+                      "max_torque_ratio": first["after"]["max_torque_ratio"]}
+    assert polish["polish_try"] == 1
+    assert polish["residual_force_mean_n"] != stored["residual_force_mean_n"]  # a fit ran from the stored try
+    assert ("polish_max_miss" in report) == ("polish_try" in report)  # named where the gate let the kept fit through
+
+
 def test_smoothed_height_spreads_a_landing_and_keeps_flights_ballistic(shipped):
     """deepmimic_run as shipped: the landing frames stop the fall within one frame (the root's
     upward acceleration peaks there); the smoothed start (3-frame average of the root height

@@ -132,10 +132,10 @@ class ReferenceConfig:
     first that meets both is kept, else the first optimisation's (``()``: no retries)."""
     polish_optimise: tuple[OptimiseConfig, ...] = POLISH_OPTIMISE
     """Optimiser settings tried in turn, from the kept result, while a clip within
-    ``POLISH_MAX_MISS`` of the targets still misses them after the retries; the first that
+    ``polish_max_miss`` of the targets still misses them after the retries; the first that
     meets both is kept (``()``: no polish)."""
     minimax_rounds: int = 0
-    """After the polish, on a clip within ``POLISH_MAX_MISS`` that still misses: rounds of the
+    """After the polish, on a clip within ``polish_max_miss`` that still misses: rounds of the
     minimax polish (``_polish_minimax``), each weighing up the frames and joints the target
     still finds over the limit (0: off, what the shipped library was built with)."""
     keypoint_polish: tuple[OptimiseConfig, ...] = ()
@@ -163,7 +163,7 @@ class ReferenceConfig:
     misses the targets least, and the polishes start from the kept try, then from that one;
     the minimax rounds from that one (False: the kept try alone, what the shipped library was
     first built with). A retry that comes close but misses is not kept, so without this a clip
-    whose first try is far off (beyond ``POLISH_MAX_MISS``) is never polished, however close
+    whose first try is far off (beyond ``polish_max_miss``) is never polished, however close
     its retry came (docs/RESULTS.md, "Held points off the floor")."""
     minimax_force_over_n: float | None = None
     """Newtons: the minimax rounds also weigh up (by ``MINIMAX_GROWTH`` a round) the root-wrench
@@ -172,7 +172,7 @@ class ReferenceConfig:
     the smoothed restarts left have their joints at or under the limit and 51-75 N of force,
     which rounds aimed at the joints never go after (docs/RESULTS.md, "Force rounds")."""
     smoothed_restarts: int = 0
-    """On a clip within ``POLISH_MAX_MISS`` that still misses after the polishes: up to this
+    """On a clip within ``polish_max_miss`` that still misses after the polishes: up to this
     many restarts, each polishing (at ``SMOOTHED_RESTART_SETTINGS``) the closest fit so far with
     its root height smoothed over its supported frames (``smooth_supported_height``); the
     minimax rounds then start from the closest of all (0: off, what the shipped library was first
@@ -182,6 +182,12 @@ class ReferenceConfig:
     smoothed_height_frames: int = SMOOTHED_HEIGHT_FRAMES
     """The width (odd, frames) of the root-height average a smoothed restart starts from: a
     wider one spreads a landing's stop over more of the frames after it."""
+    polish_max_miss: float = POLISH_MAX_MISS
+    """Only a clip whose kept (or, with ``polish_from_closest``, closest) try misses the targets
+    by at most this factor gets the polishes, the smoothed restarts and the minimax rounds. The
+    default keeps the far-off clips (hanging, uneven ground, acrobatics) out; a larger one lets
+    the force rounds try the clips that miss on force alone by more than twice the target
+    (docs/RESULTS.md, "Force rounds beyond twice the targets")."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
@@ -198,6 +204,8 @@ class ReferenceConfig:
             raise ValueError(f"minimax_force_over_n must be a force in newtons > 0, got {self.minimax_force_over_n}")
         if self.smoothed_height_frames < 1 or self.smoothed_height_frames % 2 == 0:
             raise ValueError(f"smoothed_height_frames must be a positive odd number, got {self.smoothed_height_frames}")
+        if not (np.isfinite(self.polish_max_miss) and self.polish_max_miss >= 1.0):
+            raise ValueError(f"polish_max_miss must be a factor of the targets >= 1, got {self.polish_max_miss}")
         if self.held_height_m is not None and not (0.0 < self.held_height_m < 0.1):
             raise ValueError(f"held_height_m must be a height in metres in (0, 0.1), got {self.held_height_m}")
 
@@ -237,10 +245,11 @@ class ReferenceConfig:
             settings["keypoint_stance_float_max"] = KEYPOINT_POLISH_MAX_FLOAT_SHARE
             if settings.get("minimax_rounds"):
                 settings["keypoint_minimax"] = "rounds after a keypoint fit that misses on torque only"
+        max_miss = settings.pop("polish_max_miss")
         if not settings["polish_optimise"]:
             del settings["polish_optimise"]  # what the stage did before the polish existed
-        else:
-            settings["polish_max_miss"] = POLISH_MAX_MISS
+        if settings.get("polish_optimise") or max_miss != POLISH_MAX_MISS:
+            settings["polish_max_miss"] = max_miss  # the default: the constant the digest had
         if settings["contacts"]["planted_speed_m_s"] is None:  # off: the labeller before it existed
             del settings["contacts"]["planted_speed_m_s"], settings["contacts"]["planted_height_m"]
         if settings["contacts"]["floating_support_m"] is None:
@@ -358,7 +367,7 @@ def _best_at_speed(
     assert best is not None and closest is not None
     kept = closest if config.polish_from_closest else best
     nearest = kept  # the closest of the tries and polishes (the smoothed restarts start from it)
-    if target_miss(kept.report) <= POLISH_MAX_MISS:
+    if target_miss(kept.report) <= config.polish_max_miss:
         # With polish_from_closest, from the kept try first (the smaller change to a reference
         # experts may track), then from the closest.
         closest_is_kept = closest.report["optimiser_try"] == best.report["optimiser_try"]
@@ -720,6 +729,9 @@ def build_references(
             result = dataclasses.replace(result, report={**result.report, "planted_speed_m_s": config.contacts.planted_speed_m_s})
         if config.held_height_m is not None:  # fitted with pushing sole points held near the floor
             result = dataclasses.replace(result, report={**result.report, "held_height_m": config.held_height_m})
+        if config.polish_max_miss != POLISH_MAX_MISS and any(key in result.report for key in ("polish_try", "smoothed_restart", "minimax_round")):
+            # kept from a polish that the default gate would not have run on this clip
+            result = dataclasses.replace(result, report={**result.report, "polish_max_miss": config.polish_max_miss})
         if config.minimax_force_over_n is not None and (result.report.get("minimax_round") or result.report.get("keypoint_minimax_round")):
             # kept from a minimax round that weighed up the root rows of the frames over this force
             result = dataclasses.replace(result, report={**result.report, "minimax_force_over_n": config.minimax_force_over_n})
