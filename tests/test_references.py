@@ -55,6 +55,27 @@ def test_static_standing_needs_almost_no_residual():
     assert summary["max_torque_ratio"] < 1.0
 
 
+def test_sliding_friction_charges_a_standing_body_that_glides_on_its_soles():
+    """The standing pose carried across the floor at a steady 0.5 m/s, feet in stance: no
+    acceleration, so static friction supports it as if it stood still; with sliding friction at
+    soles slipping over 0.3 m/s each sole can push only along the normal tilted back against the
+    glide, and carrying the weight leaves a backward push that no contact balances (~0.7 of the
+    weight with friction 1). Slipping slower than the threshold changes nothing."""
+    body = load_humanoid()
+    qpos = _standing(12)
+    labels = label_contacts(track_parts(body, qpos, DT), DT)
+    qpos[:, 0] += 0.5 * DT * np.arange(len(qpos))  # the whole body glides along x
+    weight = body.mass_kg * GRAVITY_M_S2
+    static = inverse_dynamics(body, qpos, DT, labels).summary()
+    assert static["residual_force_mean_n"] < 0.01 * weight
+    sliding = inverse_dynamics(body, qpos, DT, labels, slip_speed_m_s=0.3)
+    assert 0.5 * weight < sliding.summary()["residual_force_mean_n"] < 0.8 * weight
+    assert (sliding.contact_force_n[1:-1, 0] < -0.2 * weight).all()  # friction against the glide
+    assert inverse_dynamics(body, qpos, DT, labels, slip_speed_m_s=0.6).summary() == static
+    with pytest.raises(ValueError, match="slip_speed_m_s"):
+        inverse_dynamics(body, qpos, DT, labels, slip_speed_m_s=-1.0)
+
+
 def test_a_ballistic_hop_stays_ballistic_and_a_false_one_is_made_ballistic():
     body = load_humanoid()
     for ballistic in (True, False):
@@ -556,6 +577,26 @@ def test_the_diagnosis_cli_names_a_missing_library(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing.h5")])
     assert "missing.h5: no such references library" in capsys.readouterr().err
+    from npmp_studio.facade import DEFAULT_REFERENCES
+
+    with pytest.raises(SystemExit):
+        main([str(DEFAULT_REFERENCES), "--slip-speed", "0"])
+    assert "--slip-speed must be a speed in m/s > 0, got 0.0" in capsys.readouterr().err
+
+
+def test_the_diagnosis_with_sliding_friction_finds_the_walk_whose_lifting_feet_slip(capsys):
+    """cmu_007_09 as shipped meets the targets (12 N) with static friction at every stance sole;
+    its feet slip at take-off and landing, so with sliding friction over 0.3 m/s it misses, the
+    residual at its contact changes. deepmimic_walk's soles barely slip: it meets both."""
+    from npmp_studio.facade import DEFAULT_REFERENCES
+    from npmp_studio.references.diagnosis import main
+
+    assert main([str(DEFAULT_REFERENCES), "--clip", "cmu_007_09", "deepmimic_walk"]) == 0
+    assert "missing the force or torque target: 0 of 2" in capsys.readouterr().out
+    assert main([str(DEFAULT_REFERENCES), "--clip", "cmu_007_09", "deepmimic_walk", "--slip-speed", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "missing the force or torque target: 1 of 2" in out and "| cmu_007_09 | walk |" in out
+    assert "impulses at take-off and landing" in out.split("| cmu_007_09 |")[1]
 
 
 def test_floating_support_puts_a_low_floating_foot_on_the_floor_and_leaves_a_high_one():

@@ -15,7 +15,9 @@ dynamics and attributes:
   friction cones);
 - torque over 120% to its joints and frames (and whether they sit at a contact switch).
 
-``python -m npmp_studio.references.diagnosis [LIBRARY] [--json OUT]`` prints the table.
+``python -m npmp_studio.references.diagnosis [LIBRARY] [--json OUT] [--slip-speed M_S]`` prints the
+table; with ``--slip-speed`` the measurement is the stricter one with sliding friction at the sole
+points that slip faster than that (``inverse_dynamics(..., slip_speed_m_s=)``).
 """
 
 from __future__ import annotations
@@ -144,9 +146,10 @@ def frame_kinds(body: Humanoid, qpos: np.ndarray, labels: np.ndarray) -> np.ndar
     return kinds
 
 
-def diagnose(body: Humanoid, name: str, category: str, qpos: np.ndarray, labels: np.ndarray, dt_s: float) -> Diagnosis:
+def diagnose(body: Humanoid, name: str, category: str, qpos: np.ndarray, labels: np.ndarray, dt_s: float,
+             slip_speed_m_s: float | None = None) -> Diagnosis:
     labels = np.asarray(labels, dtype=bool)
-    dynamics = inverse_dynamics(body, qpos, dt_s, labels)
+    dynamics = inverse_dynamics(body, qpos, dt_s, labels, slip_speed_m_s=slip_speed_m_s)
     summary = dynamics.summary()
     inner = slice(1, -1) if len(qpos) > 2 else slice(None)  # as the stage's summary
     force = dynamics.residual_force_n[inner]
@@ -173,7 +176,8 @@ def diagnose(body: Humanoid, name: str, category: str, qpos: np.ndarray, labels:
                      torque_joints, int(frames_over.sum()), at_switch, reasons)
 
 
-def diagnose_library(path: str | Path, clips: list[str] | None = None, only_missing: bool = True) -> list[Diagnosis]:
+def diagnose_library(path: str | Path, clips: list[str] | None = None, only_missing: bool = True,
+                     slip_speed_m_s: float | None = None) -> list[Diagnosis]:
     """Diagnoses of a references library's clips (those missing a target, by default)."""
     library = ClipLibrary(path)
     body = load_humanoid()
@@ -183,7 +187,7 @@ def diagnose_library(path: str | Path, clips: list[str] | None = None, only_miss
         if labels is None:
             raise ValueError(f"{path}: clip {name!r} has no contact labels (not written by `npmp-studio references`)")
         clip = library.load(name)
-        result = diagnose(body, name, clip.info.category, clip.qpos, labels, clip.dt_s)
+        result = diagnose(body, name, clip.info.category, clip.qpos, labels, clip.dt_s, slip_speed_m_s)
         if not (only_missing and result.meets_targets):
             results.append(result)
     return results
@@ -213,11 +217,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("library", nargs="?", default="assets/references.h5", help="references library (npmp-studio references --out)")
     parser.add_argument("--json", type=Path, default=None, help="also write the diagnoses as JSON here")
     parser.add_argument("--clip", nargs="*", default=None, help="only these clips")
+    parser.add_argument("--slip-speed", type=float, default=None, metavar="M_S",
+                        help="measure with sliding friction at sole points slipping faster than this (m/s, e.g. 0.3)")
     args = parser.parse_args(argv)
     if not Path(args.library).is_file():
         parser.error(f"{args.library}: no such references library")
+    if args.slip_speed is not None and not (np.isfinite(args.slip_speed) and args.slip_speed > 0):
+        parser.error(f"--slip-speed must be a speed in m/s > 0, got {args.slip_speed}")
     library = ClipLibrary(args.library)
-    results = diagnose_library(args.library, args.clip)
+    results = diagnose_library(args.library, args.clip, slip_speed_m_s=args.slip_speed)
     print(diagnosis_markdown(results, len(args.clip or library.names())))
     if args.json is not None:
         write_json(args.json, [asdict(r) for r in results])

@@ -6,6 +6,12 @@ combinations of friction-pyramid edges at the sole points of the parts in stance
 supply the root's six components (non-negative least squares). What remains on the root is the
 *residual wrench*: force and torque that no contact explains and only a "hand of God" could
 give. What the joints must then produce is compared with the actuators' force ranges.
+
+With ``slip_speed_m_s`` a sole point that slips (its material velocity along the floor above
+that speed) pushes by Coulomb's sliding friction only: along the normal tilted against its slip
+by the friction coefficient, not anywhere in the pyramid. The stage measures without it (static
+friction at every stance point); it is the stricter measurement of docs/RESULTS.md, "Sliding
+soles".
 """
 
 from __future__ import annotations
@@ -98,6 +104,14 @@ def _pyramid(normal: np.ndarray) -> np.ndarray:
 _EDGES = _pyramid(np.array([0.0, 0.0, 1.0]))
 
 
+def _sliding_direction(slip_velocity: np.ndarray) -> np.ndarray:
+    """(3, 1) the one force direction of a sole point slipping at ``slip_velocity (2,)`` along
+    the floor: the normal tilted against the slip by the friction coefficient."""
+    against = -FRICTION * slip_velocity / np.linalg.norm(slip_velocity)
+    direction = np.array([against[0], against[1], 1.0])
+    return (direction / np.linalg.norm(direction))[:, None]
+
+
 def _fit_contact_forces(basis: np.ndarray, needed: np.ndarray, dof_limits: np.ndarray) -> np.ndarray:
     """Edge magnitudes >= 0: root supported, joint torques kept inside their limits.
 
@@ -134,8 +148,12 @@ def inverse_dynamics(
     *,
     qvel: np.ndarray | None = None,
     qacc: np.ndarray | None = None,
+    slip_speed_m_s: float | None = None,
 ) -> DynamicsResult:
-    """Residual root wrench and joint torques of ``qpos (T, nq)`` with stance ``labels (T, P)``."""
+    """Residual root wrench and joint torques of ``qpos (T, nq)`` with stance ``labels (T, P)``
+    (``slip_speed_m_s``: sliding friction at the sole points slipping faster, module doc)."""
+    if slip_speed_m_s is not None and not (np.isfinite(slip_speed_m_s) and slip_speed_m_s > 0):
+        raise ValueError(f"slip_speed_m_s must be a speed in m/s > 0, got {slip_speed_m_s}")
     model = body.model
     if qvel is None or qacc is None:
         qvel, qacc = accelerations(body, qpos, dt_s)
@@ -166,8 +184,13 @@ def inverse_dynamics(
                     if bottom[2] > CONTACT_SLACK_M:
                         continue
                     mujoco.mj_jac(model, data, jacp, None, bottom, int(model.geom_bodyid[point.geom]))
-                    columns.append(jacp.T @ _EDGES)  # (nv, E)
-                    forces_dirs.append(_EDGES)
+                    edges = _EDGES
+                    if slip_speed_m_s is not None:
+                        slip = (jacp @ qvel[t])[:2]  # the material point's velocity along the floor
+                        if np.linalg.norm(slip) > slip_speed_m_s:
+                            edges = _sliding_direction(slip)
+                    columns.append(jacp.T @ edges)  # (nv, E)
+                    forces_dirs.append(edges)
             if columns:
                 basis = np.concatenate(columns, axis=1)  # (nv, C)
                 weights = _fit_contact_forces(basis, needed, dof_limits)
