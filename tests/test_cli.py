@@ -91,6 +91,8 @@ def test_references_refuses_bad_settings_before_any_work(tmp_path, capsys):
     assert "--smoothed-height-frames must be a positive odd number, got 4" in capsys.readouterr().err
     assert main(["references", "--minimax-force", "-5", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
     assert "--minimax-force must be a force in newtons > 0, got -5" in capsys.readouterr().err
+    assert main(["references", "--polish-max-miss", "0.5", "--out", str(out), "--work-dir", str(tmp_path / "w")]) == 2
+    assert "--polish-max-miss must be a factor of the targets >= 1, got 0.5" in capsys.readouterr().err
     assert not out.exists()
 
 

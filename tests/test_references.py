@@ -224,9 +224,10 @@ def test_root_weights_lower_the_residual_force_of_the_frames_they_weigh_up():
         optimise(body, qpos, DT, labels, targets, stiff, root_weights=root_weights[:-1])
 
 
-def test_the_quality_table_names_the_clips_made_with_force_rounds():
-    """The shipped report: the four clips force rounds let through say so, with their round and
-    threshold; a clip made without them is not listed."""
+def test_the_quality_table_names_the_clips_made_with_force_rounds_and_past_the_gate():
+    """The shipped report: the clips force rounds let through say so, with their round and
+    threshold, and the one the polish gate let in says at what gate; a clip made without them is
+    not listed."""
     from npmp_studio.facade import DEFAULT_REFERENCES
     from npmp_studio.references.quality import quality_markdown
 
@@ -235,6 +236,11 @@ def test_the_quality_table_names_the_clips_made_with_force_rounds():
     assert ("- Made with force rounds (the minimax rounds also weighed up the root rows of the frames over a force): "
             "deepmimic_dance_spin (round 2, over 60 N), deepmimic_kick (round 2, over 100 N)") in table
     assert "force rounds" not in quality_markdown({"deepmimic_walk": reports["deepmimic_walk"]})
+    # cmu_005_09_s0 (149 N, its closest try 2.7x the targets) was let into the rounds by the gate at 3x.
+    gated = quality_markdown({name: reports[name] for name in ("cmu_005_09_s0", "deepmimic_kick")})
+    assert ("- Polished past the default gate (the closest try beyond twice the targets, let in by --polish-max-miss): "
+            "cmu_005_09_s0 (within 3x)") in gated
+    assert "past the default gate" not in table
 
 
 def test_a_retry_is_tried_only_on_a_miss_and_kept_only_if_it_meets_the_targets(shipped, tmp_path):

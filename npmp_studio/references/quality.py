@@ -139,6 +139,10 @@ def quality_markdown(reports: dict[str, dict]) -> str:
     if forced:
         summary.append("- Made with force rounds (the minimax rounds also weighed up the root rows of the frames over a "
                        f"force): {', '.join(forced)}")
+    gated = sorted(f"{name} (within {r['polish_max_miss']:g}x)" for name, r in reports.items() if "polish_max_miss" in r)
+    if gated:
+        summary.append("- Polished past the default gate (the closest try beyond twice the targets, let in by "
+                       f"--polish-max-miss): {', '.join(gated)}")
     return "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n"
 
 
