@@ -187,7 +187,7 @@ class ReferenceConfig:
     by at most this factor gets the polishes, the smoothed restarts and the minimax rounds. The
     default keeps the far-off clips (hanging, uneven ground, acrobatics) out; a larger one lets
     the force rounds try the clips that miss on force alone by more than twice the target
-    (docs/RESULTS.md, "Force rounds beyond twice the targets")."""
+    (docs/RESULTS.md, "Force rounds beyond twice the targets, and more rounds")."""
     time_scales: tuple[float, ...] = (1.0,)
     """Slow-downs tried in order (1.0 first: the clip's own speed); a clip keeps the first at
     which it meets the force and torque targets, else the one that misses them least. More
