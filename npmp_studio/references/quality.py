@@ -123,8 +123,9 @@ def quality_markdown(reports: dict[str, dict]) -> str:
                        f"with the keypoints weighed up, kept with no more than {KEYPOINT_POLISH_MAX_FLOAT_SHARE:.0%} of the stance part-frames "
                        f"floating over 1 cm): {len(keypoint_polished)} clips; met all three and kept on {len(kept)}"
                        + (f": {', '.join(kept)}" if kept else ""))
-    if any("time_scale_tries" in r for r in reports.values()):
-        summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(slowed)}" if slowed else ""))
+    if slowed or any("time_scale_tries" in r for r in reports.values()):
+        scaled = [f"{name} ({reports[name]['time_scale']:g}x)" for name in slowed]
+        summary.append(f"- Slowed down (time scale > 1): {len(slowed)} clips" + (f": {', '.join(scaled)}" if slowed else ""))
     grounded = sorted(f"{name} ({r['floating_support_m']:g} m)" for name, r in reports.items() if "floating_support_m" in r)
     if grounded:
         summary.append(f"- Made with floating support (raised stances taken as support, put on the floor): {', '.join(grounded)}")

@@ -315,16 +315,24 @@ def process_clip(
     """Everything the stage does to one clip: at its own speed, then, while it misses the force
     or torque target, with each of ``config.retry_optimise`` and at each slower
     ``config.time_scales`` in turn. ``own_speed``: the result already computed under
-    ``own_speed_config(config)`` (reused as the first try, not recomputed)."""
+    ``own_speed_config(config)`` (reused as the first try, not recomputed), or a stored
+    reference (:func:`stored_first_try`); one stored slowed (its report's ``time_scale`` > 1)
+    is the first try at that speed, then only the slower ``config.time_scales`` are tried."""
     body = load_humanoid()
     labels = label_contacts(track_parts(body, clip.qpos, clip.dt_s), clip.dt_s, config.contacts)
     before = _measure(body, clip.qpos, labels, clip.dt_s)
     flights = flight_mask(labels)
+    first_scale = float(own_speed.report.get("time_scale", 1.0)) if own_speed is not None else 1.0
+    scales = config.time_scales if first_scale == 1.0 else (first_scale, *(s for s in config.time_scales if s > first_scale))
     best: ClipResult | None = None
     tries = []
-    for scale in config.time_scales:
-        result = _best_at_speed(body, time_scaled(clip, scale, flights), config,
-                                first=own_speed if scale == 1.0 else None)
+    for scale in scales:
+        timed = time_scaled(clip, scale, flights)
+        first = own_speed if scale == first_scale else None
+        if first is not None and len(first.qpos) != timed.num_frames:
+            raise ValueError(f"clip {clip.name!r}: the stored first try has {len(first.qpos)} frames, the clip slowed "
+                             f"{scale:g}x with these contact settings has {timed.num_frames}: not the same clip")
+        result = _best_at_speed(body, timed, config, first=first)
         miss = target_miss(result.report)
         tries.append({"time_scale": scale, "residual_force_mean_n": result.report["after"]["residual_force_mean_n"],
                       "max_torque_ratio": result.report["after"]["max_torque_ratio"]})
@@ -334,7 +342,7 @@ def process_clip(
             break
     assert best is not None
     best.report = {**best.report, "before": before}  # at the clip's own speed, whatever speed was kept
-    if len(config.time_scales) > 1:
+    if len(scales) > 1:
         best.report["time_scale_tries"] = tries
     return best
 
@@ -615,6 +623,8 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
     stored, extras, notes = _stored_reference(path, name, clip)
     labels = extras["contacts"].astype(bool)
     report = {k: v for k, v in notes.items() if k not in ("before", "time_scale", "time_scale_tries", *EARLIER_BUILD_KEYS)}
+    if notes.get("time_scale", 1.0) != 1.0:
+        report["time_scale"] = notes["time_scale"]  # a slowed reference is the first try at its speed
     clipped = notes["after"].get("feedforward_clipped_share")
     report["after"] = {**_measure(load_humanoid(), stored.qpos, labels, stored.dt_s), "feedforward_clipped_share": clipped}
     report["first_try_from"] = path.name
@@ -629,7 +639,7 @@ def stored_first_try(references_path: str | Path, name: str, clip: ReferenceTraj
 
 def _stored_reference(path: Path, name: str, clip: ReferenceTrajectory):
     """``name``'s stored reference, extras and stage report in ``path``, checked to be the
-    stage's output for ``clip`` at its own speed."""
+    stage's output for ``clip`` (at its own speed, or slowed: longer)."""
     library = ClipLibrary(path)
     if name not in library.names():
         raise ValueError(f"{path}: has no clip {name!r} to take the first try from")
@@ -637,9 +647,13 @@ def _stored_reference(path: Path, name: str, clip: ReferenceTrajectory):
     notes = stored.info.report.notes.get("references") if stored.info.report else None
     if notes is None or "contacts" not in extras:
         raise ValueError(f"{path}: clip {name!r} has no references-stage output (run `npmp-studio references` on it first)")
-    if stored.num_frames != clip.num_frames or abs(stored.dt_s - clip.dt_s) > 1e-9 or notes.get("time_scale", 1.0) != 1.0:
+    scale = notes.get("time_scale", 1.0)
+    # A slowed reference is longer than its clip (the exact count, which depends on the
+    # clip's flights, is checked where it is slowed again: process_clip).
+    frames_match = stored.num_frames == clip.num_frames if scale == 1.0 else stored.num_frames > clip.num_frames
+    if not frames_match or abs(stored.dt_s - clip.dt_s) > 1e-9:
         raise ValueError(f"{path}: clip {name!r} has {stored.num_frames} frames of {stored.dt_s:.4f} s (time scale "
-                         f"{notes.get('time_scale', 1.0)}), the input has {clip.num_frames} of {clip.dt_s:.4f} s at its "
+                         f"{scale}), the input has {clip.num_frames} of {clip.dt_s:.4f} s at its "
                          "own speed: not the same clip")
     return stored, extras, notes
 
