@@ -333,25 +333,27 @@ def test_first_tries_from_a_stored_library_leave_its_references_as_they_are(ship
                          progress=False, first_from=tmp_path / "missing.h5")
 
 
+SLOWED_CMU_005_20_S1 = Path(__file__).parent / "data" / "slowed_cmu_005_20_s1.h5"
+
+
 def test_a_slowed_stored_reference_is_the_first_try_at_its_own_speed(shipped, tmp_path):
-    """cmu_005_20_s1 is shipped slowed 1.2x (its stance phases; the stage's time scaling): taken
-    as the first try from the shipped library, it is measured again at that speed and kept as it
-    is, not compared with the clip at its own speed; a stored try of another length is refused
-    with the clip named."""
+    """cmu_005_20_s1 as the stage made it slowed 1.2x (its stance phases; floating support 0.2 m,
+    the chain of force rounds), stored in tests/data: taken as the first try from there, it is
+    measured again at that speed and kept as it is, not compared with the clip at its own speed;
+    a stored try of another length is refused with the clip named."""
     from npmp_studio.clips.library import ClipLibrary
-    from npmp_studio.facade import DEFAULT_REFERENCES
     from npmp_studio.references.contacts import ContactConfig
     from npmp_studio.references.quality import quality_markdown
     from npmp_studio.references.stage import ReferenceConfig, build_references, process_clip, stored_first_try
 
     name = "cmu_005_20_s1"
-    stored = ClipLibrary(DEFAULT_REFERENCES)
+    stored = ClipLibrary(SLOWED_CMU_005_20_S1)
     assert stored.load(name).info.report.notes["references"]["time_scale"] == 1.2
     assert stored.load(name).num_frames > shipped.reference(name).num_frames
     measured_only = dict(retry_optimise=(), polish_optimise=())
     config = ReferenceConfig(**measured_only, contacts=ContactConfig(floating_support_m=0.2))  # as it was made
     report = build_references(shipped.library_path, tmp_path / "out.h5", work_dir=tmp_path / "work", names=[name],
-                              config=config, progress=False, first_from=DEFAULT_REFERENCES)[name]
+                              config=config, progress=False, first_from=SLOWED_CMU_005_20_S1)[name]
     out = ClipLibrary(tmp_path / "out.h5")
     np.testing.assert_allclose(out.load(name).qpos, stored.load(name).qpos, atol=2e-6)
     for key in ("contacts", "ctrl", "act0"):
@@ -361,7 +363,7 @@ def test_a_slowed_stored_reference_is_the_first_try_at_its_own_speed(shipped, tm
     assert report["before"]["residual_force_mean_n"] > 150  # the clip at its own speed, unrepaired
     assert f"- Slowed down (time scale > 1): 1 clips: {name} (1.2x)" in quality_markdown({name: report})
     # A stored try whose length is not the clip's at that speed is not the same clip.
-    first = stored_first_try(DEFAULT_REFERENCES, name, shipped.reference(name))
+    first = stored_first_try(SLOWED_CMU_005_20_S1, name, shipped.reference(name))
     cut = dataclasses.replace(first, qpos=first.qpos[:-1])
     with pytest.raises(ValueError, match=f"clip '{name}': the stored first try has {len(first.qpos) - 1} frames, the clip "
                                          f"slowed 1.2x with these contact settings has {len(first.qpos)}"):
