@@ -343,7 +343,7 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     clip, nominals = "deepmimic_dance_a", tmp_path / "nominals"
     with np.load(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz") as shipped_nominal:
         atomic_savez(nominals / f"{clip}.npz", states=shipped_nominal["states"], controls=shipped_nominal["controls"])
-    config = TuningConfig(rollouts=4)
+    config = TuningConfig(rollouts=4, reported_rollouts=4)
     # A candidate whose control weight makes the gains vanish: nearly open loop, so it falls more.
     candidates = {"almost_open_loop": dataclasses.replace(DEFAULT_WEIGHTS, control=1e7), "default": DEFAULT_WEIGHTS}
     result = tune_clip(clip, DEFAULT_REFERENCES, nominals, config, candidates)
@@ -361,7 +361,7 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     # the default, or else the earliest candidate.
     from npmp_studio.experts.stage import SELECTION_SEED
 
-    tie_config = TuningConfig(rollouts=2, tie_break_rollouts=3)
+    tie_config = TuningConfig(rollouts=2, reported_rollouts=2, tie_break_rollouts=3)
     twins = tune_clip(clip, DEFAULT_REFERENCES, nominals, tie_config, {"twin": DEFAULT_WEIGHTS, "default": DEFAULT_WEIGHTS})
     assert twins["kept"] == "default" and set(twins["tie_break"]) == {"twin", "default"}
     assert twins["tie_break_seed"] == SELECTION_SEED + 2
@@ -372,6 +372,41 @@ def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_defau
     assert default_falls["selection"]["default"] > default_falls["selection"]["first"]
     assert default_falls["kept"] == "first" and set(default_falls["tie_break"]) == {"first", "second"}
     assert "tie_break" not in tune_clip(clip, DEFAULT_REFERENCES, nominals, config, candidates)  # no tie, none
+
+
+def test_feedback_tuning_ranks_by_the_time_survived_where_every_candidate_falls(tmp_path):
+    import dataclasses
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.feedback import FeedbackPolicy, evaluate, linearise, lqr_gains, sanitise_jacobians
+    from npmp_studio.experts.nominal import load_nominal
+    from npmp_studio.experts.stage import SELECTION_SEED, atomic_savez
+    from npmp_studio.experts.tuning import DEFAULT_WEIGHTS, TuningConfig, tune_clip
+    from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES
+    from npmp_studio.humanoid import load_humanoid
+
+    require_data()
+    clip, nominals = "deepmimic_dance_a", tmp_path / "nominals"
+    with np.load(DEFAULT_EXPERTS_SUMMARY.parent / "experts" / f"{clip}.npz") as shipped_nominal:
+        atomic_savez(nominals / f"{clip}.npz", states=shipped_nominal["states"], controls=shipped_nominal["controls"])
+    # At noise 0.3 both laws fall in every selection rollout; the one with gains falls later.
+    # The nearly open-loop one is named "default", so that a tie on falls keeps it.
+    candidates = {"default": dataclasses.replace(DEFAULT_WEIGHTS, control=1e7), "feedback": DEFAULT_WEIGHTS}
+    config = TuningConfig(rollouts=3, reported_rollouts=1, selection_noise=0.3)
+    by_survival = tune_clip(clip, DEFAULT_REFERENCES, nominals, config, candidates)
+    assert by_survival["selection"] == {"default": 1.0, "feedback": 1.0}
+    assert by_survival["ranked_by"] == "survival" and by_survival["kept"] == "feedback"
+    assert by_survival["selection_survival"]["feedback"] > by_survival["selection_survival"]["default"]
+    # The survival is the selection rollouts' mean share of the clip, as evaluate reports it.
+    states, controls = load_nominal(nominals, clip)
+    body = load_humanoid()
+    a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
+    policy = FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, DEFAULT_WEIGHTS, states).astype(np.float32).astype(float))
+    run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load(clip), policy, controls, states[0], 0.3, 3, seed=SELECTION_SEED)
+    assert by_survival["selection_survival"]["feedback"] == round(run.normalized_length, 4) < 1.0
+    # Ranked by falls alone (the rule before), the tie keeps the default.
+    by_falls = tune_clip(clip, DEFAULT_REFERENCES, nominals, dataclasses.replace(config, survival_regime=None), candidates)
+    assert by_falls["ranked_by"] == "falls" and by_falls["kept"] == "default"
 
 
 def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them(tmp_path):
@@ -432,6 +467,14 @@ def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them
     np.testing.assert_allclose(default.policy.gains, lqr_gains(body, a, b, CANDIDATES["default"]).astype(np.float32), rtol=0, atol=0)
     again, _ = find_expert(tuned, work_dir=tmp_path / "work", nominal_dir=nominals)
     np.testing.assert_array_equal(again.policy.gains, expert.policy.gains)
+    # Tuned again, the clip goes back to the default: its weights leave the nominal (the hash
+    # returns to the untuned file's) and the record reports the default law's falls.
+    back = result(tuned, "default")
+    back["reported"]["default"] = {"0.05": {"fall_rate": 0.15, "mean_reward": 0.6}, "0.1": {"fall_rate": 0.5, "mean_reward": 0.5}}
+    assert apply_tuning([back], nominals, summary) == 0
+    assert nominal_weights(nominals, tuned) is None
+    assert nominal_digest(nominals, tuned) == hashlib.sha1(before[tuned]).hexdigest()
+    assert {r["clip"]: r for r in json.loads(summary.read_text())}[tuned]["noise"] == back["reported"]["default"]
 
 
 def test_risk_sensitive_gains_follow_the_leqg_recursion_and_stiffen_the_law():

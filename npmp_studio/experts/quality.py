@@ -35,7 +35,9 @@ def weights_kept(record: dict) -> str:
     if feedback["kept"] == "default":
         return "default"
     base = feedback["default_noise"]
-    return f"{feedback['kept']} ({base['0.05']['fall_rate']:.0%} / {base['0.1']['fall_rate']:.0%})"
+    # Where every candidate fell nearly always, the tuning ranked them by the time survived.
+    how = "by time survived; " if feedback.get("ranked_by") == "survival" else ""
+    return f"{feedback['kept']} ({how}{base['0.05']['fall_rate']:.0%} / {base['0.1']['fall_rate']:.0%})"
 
 
 def quality_markdown(records: list[dict]) -> str:

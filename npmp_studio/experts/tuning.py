@@ -6,7 +6,10 @@ clip. The nominal (what the MPC executed) is kept; only the gains ``K_t`` of
 ``mu_E(s, t) = a*_t - K_t (s - s*_t)`` change. Each candidate's gains are fitted along the same
 linearisation, evaluated on the selection seeds (not the reported ones), and the clip keeps the
 candidate that falls least there (the default on a tie); the reported numbers are then measured
-on the reported seeds, for the default and the kept candidate side by side.
+on the reported seeds, for the default and the kept candidate side by side. Where every candidate
+falls in nearly every selection rollout (``TuningConfig.survival_regime``), the counts differ by a
+rollout or two and the candidates are ranked by the share of the clip they survive instead
+(docs/RESULTS.md, "Experts ranked by the time survived").
 
     python -m npmp_studio.experts.tuning --out runs/tuning/shard0.json [--shard 0/2] [--clips A B ...] [--tie-break 40]
     python -m npmp_studio.experts.tuning --apply runs/tuning/shard0.json runs/tuning/shard1.json
@@ -16,7 +19,8 @@ on the reported seeds, for the default and the kept candidate side by side.
 fits the gains with them) and, in ``assets/experts.json``, the kept law's fall rates as the
 record's ``noise`` with the tuning itself beside them (``feedback``: kept, weights, selection
 fall rates, the default law's fall rates on the reported seeds). A clip that keeps the default
-gets the ``feedback`` entry only. Rerunning the experts stage on a clip writes a new nominal
+gets the ``feedback`` entry only, unless its nominal carried weights of its own: those are
+removed, and the record reports the default law's falls. Rerunning the experts stage on a clip writes a new nominal
 without weights (its tuning is then to be run again).
 """
 
@@ -74,12 +78,21 @@ tie the earlier (plain, then default) is kept."""
 @dataclasses.dataclass(frozen=True)
 class TuningConfig:
     rollouts: int = 20
+    """Selection rollouts per candidate (seeds from ``SELECTION_SEED``)."""
+    reported_rollouts: int = 20
+    """Rollouts per noise level on the reported seeds (0, 1, ...): the records' 20."""
     selection_noise: float = 0.1
     """Candidates are ranked by falls at this noise (the level at which most experts fall)."""
     tie_break_rollouts: int = 0
     """When several candidates tie at the fewest selection falls (often all at 0 of 20), rank the
     tied ones again on this many further selection seeds (those after the first ``rollouts``),
     by their falls over all; 0: the tie keeps the default, else the earliest candidate."""
+    survival_regime: float | None = 0.9
+    """When even the candidate that falls least falls in at least this share of the selection
+    rollouts, rank the candidates by the mean share of the clip their selection rollouts survive
+    (the longest kept; a tie keeps the default, else the earliest), not by their falls: there all
+    of them fall and a law that holds the body up longer gives the datasets more of the clip.
+    None: always by falls (the rule before)."""
 
 
 def falls_on_seeds(reference, policy: FeedbackPolicy, controls: np.ndarray, start: np.ndarray, rollouts: int = 20) -> dict:
@@ -102,12 +115,19 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     policies = {name: FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, weights, states).astype(np.float32).astype(float))
                 for name, weights in candidates.items()}
-    selection = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts,
-                                seed=SELECTION_SEED).fall_rate for name, policy in policies.items()}
-    best = min(selection.values())
-    tied = [name for name in candidates if selection[name] == best]
+    runs = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts, seed=SELECTION_SEED)
+            for name, policy in policies.items()}
+    selection = {name: run.fall_rate for name, run in runs.items()}
+    survival = {name: round(run.normalized_length, 4) for name, run in runs.items()}
+    ranked_by = "survival" if config.survival_regime is not None and min(selection.values()) >= config.survival_regime else "falls"
+    if ranked_by == "survival":
+        longest = max(survival.values())
+        tied = [name for name in candidates if survival[name] == longest]
+    else:
+        best = min(selection.values())
+        tied = [name for name in candidates if selection[name] == best]
     tie_break = {}
-    if config.tie_break_rollouts > 0 and len(tied) > 1:
+    if ranked_by == "falls" and config.tie_break_rollouts > 0 and len(tied) > 1:
         tie_break = {name: evaluate(reference, policies[name], controls, states[0], config.selection_noise, config.tie_break_rollouts,
                                     seed=SELECTION_SEED + config.rollouts).fall_rate for name in tied}
         fewest = min(tie_break.values())
@@ -117,9 +137,10 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     for name in dict.fromkeys(["default", kept]):
         reported[name] = {}
         for noise in NOISE_LEVELS:
-            result = evaluate(reference, policies[name], controls, states[0], noise, config.rollouts)
+            result = evaluate(reference, policies[name], controls, states[0], noise, config.reported_rollouts)
             reported[name][str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
     return {"clip": clip, "kept": kept, "weights": dataclasses.asdict(candidates[kept]), "selection": selection,
+            "selection_survival": survival, "ranked_by": ranked_by, "selection_rollouts": config.rollouts,
             "selection_seed": SELECTION_SEED, "selection_noise": config.selection_noise, "reported": reported,
             **({"tie_break": tie_break, "tie_break_seed": SELECTION_SEED + config.rollouts} if tie_break else {}),
             "seconds": round(time.perf_counter() - started, 1)}
@@ -145,12 +166,13 @@ def apply_tuning(results: list[dict], nominal_dir: Path, summary_path: Path) -> 
         if kept != "default" or carried:  # a default kept leaves an untuned nominal (and its hash) as it is
             atomic_savez(path, **arrays)
         record = by_clip[clip]
-        if kept != "default":
+        if kept != "default" or carried:  # a law given up for the default reports the default's falls
             record["noise"] = result["reported"][kept]
         record["feedback"] = {"kept": kept, "weights": result["weights"], "selection_fall_rates": result["selection"],
                               "selection_seed": result["selection_seed"], "selection_noise": result["selection_noise"],
                               "default_noise": result["reported"]["default"],
-                              **{key: result[key] for key in ("tie_break", "tie_break_seed", "variant_selection", "variant_fresh") if key in result}}
+                              **{key: result[key] for key in ("tie_break", "tie_break_seed", "variant_selection", "variant_fresh", "selection_survival",
+                                                                "ranked_by", "selection_rollouts", "fresh_check") if key in result}}
     write_json_atomic(summary_path, records)
     return changed
 
@@ -164,9 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
     parser.add_argument("--tie-break", type=int, default=0, help="TuningConfig.tie_break_rollouts (0: a tie keeps the default)")
+    parser.add_argument("--rollouts", type=int, default=TuningConfig.rollouts, help="selection rollouts per candidate")
+    parser.add_argument("--by-falls-only", action="store_true",
+                        help="rank by falls even where every candidate falls nearly always (TuningConfig.survival_regime None)")
     args = parser.parse_args(argv)
     if args.tie_break < 0:
         parser.error(f"--tie-break must be >= 0, got {args.tie_break}")
+    if args.rollouts < 1:
+        parser.error(f"--rollouts must be >= 1, got {args.rollouts}")
     nominal_dir = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
     if args.apply:
         results = [result for path in args.apply for result in json.loads(path.read_text())]
@@ -190,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in finished:
             continue
-        result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, TuningConfig(tie_break_rollouts=args.tie_break))
+        result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, TuningConfig(
+            rollouts=args.rollouts, tie_break_rollouts=args.tie_break, survival_regime=None if args.by_falls_only else TuningConfig.survival_regime))
         done.append(result)
         falls = {name: result["reported"][name]["0.1"]["fall_rate"] for name in result["reported"]}
         print(f"{clip}: kept {result['kept']} (falls at 0.1 {falls}; {result['seconds']} s)", flush=True)
