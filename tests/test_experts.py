@@ -409,6 +409,19 @@ def test_feedback_tuning_ranks_by_the_time_survived_where_every_candidate_falls(
     assert by_falls["ranked_by"] == "falls" and by_falls["kept"] == "default"
 
 
+def test_the_experts_table_marks_a_law_ranked_by_the_time_survived():
+    from npmp_studio.experts.quality import weights_kept
+
+    falls = {"0.05": {"fall_rate": 0.9, "mean_reward": 0.4}, "0.1": {"fall_rate": 1.0, "mean_reward": 0.4}}
+    by_falls = {"feedback": {"kept": "states_x3", "default_noise": falls}}
+    by_survival = {"feedback": {"kept": "states_x3", "default_noise": falls, "ranked_by": "survival"}}
+    assert weights_kept(by_falls) == "states_x3 (90% / 100%)"
+    assert weights_kept(by_survival) == "states_x3 (by time survived; 90% / 100%)"
+    assert weights_kept({"feedback": {"kept": "default", "ranked_by": "survival"}}) == "default (by time survived)"
+    assert weights_kept({"feedback": {"kept": "default", "ranked_by": "falls"}}) == "default"
+    assert weights_kept({}) == "default (not tuned)"
+
+
 def test_applied_tuning_puts_the_weights_in_the_nominal_and_the_expert_uses_them(tmp_path):
     import dataclasses
     import hashlib

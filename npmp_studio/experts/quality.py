@@ -32,11 +32,12 @@ def weights_kept(record: dict) -> str:
     feedback = record.get("feedback")
     if feedback is None:
         return "default (not tuned)"
-    if feedback["kept"] == "default":
-        return "default"
-    base = feedback["default_noise"]
     # Where every candidate fell nearly always, the tuning ranked them by the time survived.
-    how = "by time survived; " if feedback.get("ranked_by") == "survival" else ""
+    by_survival = feedback.get("ranked_by") == "survival"
+    if feedback["kept"] == "default":
+        return "default (by time survived)" if by_survival else "default"
+    base = feedback["default_noise"]
+    how = "by time survived; " if by_survival else ""
     return f"{feedback['kept']} ({how}{base['0.05']['fall_rate']:.0%} / {base['0.1']['fall_rate']:.0%})"
 
 
