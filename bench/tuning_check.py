@@ -23,6 +23,7 @@ Clips whose shipped law is kept are recorded and left as they are.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -56,6 +57,19 @@ def shipped_candidates(record: dict) -> tuple[str, dict[str, FeedbackConfig]]:
     return name, {**CANDIDATES, name: shipped}
 
 
+def variant_candidates(record: dict, variants: dict[str, float]) -> tuple[str, dict[str, FeedbackConfig]]:
+    """The shipped law first, then each one-field change of it (``--variants``), and the default
+    weights (the records report the default law beside the kept one); not the other 14."""
+    shipped_name, candidates = shipped_candidates(record)
+    shipped = candidates[shipped_name]
+    laws = {shipped_name: shipped, "default": CANDIDATES["default"]}
+    for field, value in variants.items():
+        changed = dataclasses.replace(shipped, **{field: value})
+        if changed != shipped:
+            laws[f"{shipped_name}_{field}{value:g}"] = changed
+    return shipped_name, laws
+
+
 def fresh_check(clip: str, laws: dict[str, FeedbackConfig], seed: int, rollouts: int) -> dict:
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     states, controls = load_nominal(NOMINAL_DIR, clip)
@@ -82,9 +96,9 @@ def passes(check: dict, shipped: str, kept: str, ranked_by: str) -> bool:
     return all(n <= o for n, o in falls) and sum(n for n, _ in falls) < sum(o for _, o in falls)
 
 
-def measure(record: dict, rollouts: int, fresh_seed: int, fresh_rollouts: int) -> dict:
+def measure(record: dict, rollouts: int, fresh_seed: int, fresh_rollouts: int, variants: dict[str, float] | None = None) -> dict:
     clip = record["clip"]
-    shipped, candidates = shipped_candidates(record)
+    shipped, candidates = variant_candidates(record, variants) if variants else shipped_candidates(record)
     result = tune_clip(clip, DEFAULT_REFERENCES, NOMINAL_DIR, TuningConfig(rollouts=rollouts), candidates)
     result["shipped"] = shipped
     if result["kept"] != shipped:
@@ -103,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh-seed", type=int, default=FRESH_SEED)
     parser.add_argument("--fresh-rollouts", type=int, default=FRESH_ROLLOUTS)
     parser.add_argument("--min-fall-rate", type=float, default=MIN_FALL_RATE, help="without --clips: the records' fall rate at 0.1 from which a clip is measured")
+    parser.add_argument("--variants", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="candidates: the shipped law and these one-field changes of it (instead of the tuning's 15)")
     parser.add_argument("--passing", type=Path, default=None, help="write OUT's passing clips here (tuning --apply format) and stop")
     args = parser.parse_args(argv)
     if args.passing is not None:
@@ -112,6 +128,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.rollouts < 1 or args.fresh_rollouts < 1:
         parser.error(f"--rollouts and --fresh-rollouts must be >= 1, got {args.rollouts} and {args.fresh_rollouts}")
+    fields = {field.name: field for field in dataclasses.fields(FeedbackConfig)}
+    variants: dict[str, float] = {}
+    for item in args.variants:
+        name, _, value = item.partition("=")
+        if name not in fields or fields[name].type not in ("float", float):
+            parser.error(f"--variants {item}: FeedbackConfig has no number field {name!r}")
+        try:
+            variants[name] = float(value)
+        except ValueError:
+            parser.error(f"--variants {item}: {value!r} is not a number")
     records = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text()) if r.get("working", True)}
     unknown = sorted(set(args.clips or ()) - set(records))
     if unknown:
@@ -123,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in {d["clip"] for d in done}:
             continue
-        done.append(measure(records[clip], args.rollouts, args.fresh_seed, args.fresh_rollouts))
+        done.append(measure(records[clip], args.rollouts, args.fresh_seed, args.fresh_rollouts, variants))
         write_json_atomic(args.out, done)
         r = done[-1]
         print(f"{clip}: {r['ranked_by']}, shipped {r['shipped']}, kept {r['kept']}"
