@@ -2,7 +2,8 @@
 among the candidates, checked on fresh seeds before anything is shipped.
 
 For each clip the tuning (:func:`npmp_studio.experts.tuning.tune_clip`) runs over its 15
-candidates and the shipped law (whatever weights the shipped nominal carries, under the name its
+candidates (or, with ``--variants``, the shipped law's one-field changes and the default weights)
+and the shipped law (whatever weights the shipped nominal carries, under the name its
 record gives it), on ``--rollouts`` selection seeds (1000-...). Where it keeps another law than
 the shipped one, both run on fresh seeds (``--fresh-seed``, ``--fresh-rollouts`` per noise
 level), and the clip passes by the rule of the regime the tuning ranked it in (fixed before the
@@ -16,6 +17,7 @@ runs):
 Clips whose shipped law is kept are recorded and left as they are.
 
     OPENBLAS_NUM_THREADS=1 python bench/tuning_check.py OUT.json [--shard K/N] [--clips A B ...]   # resumable
+    OPENBLAS_NUM_THREADS=1 python bench/tuning_check.py OUT.json --variants stance=300 risk=0.98 --fresh-seed 9300 ...
     python bench/tuning_check.py OUT.json --passing PASSING.json    # the passing clips, for tuning --apply
     python -m npmp_studio.experts.tuning --apply PASSING.json
 """

@@ -95,3 +95,42 @@ def test_fresh_seed_sets_pool_into_per_clip_fall_counts():
     assert lines[3:] == ["  a: 1/60, 2/60", "  b: 0/60, 2/60"]
     with pytest.raises(SystemExit):
         fresh_seeds.main(["--shard", "2/2", "out.json"])
+
+
+def _check(shipped: dict, kept: dict) -> dict:
+    """A ``bench/tuning_check.py`` fresh check: per law and level, (fall rate, share survived)."""
+    return {name: {level: {"fall_rate": f, "survival": s, "mean_reward": 0.5} for level, (f, s) in levels.items()}
+            for name, levels in (("old", shipped), ("new", kept))}
+
+
+@pytest.mark.parametrize(("shipped", "kept", "ranked_by", "ships"), [
+    # Ranked by survival: longer at 0.1, and at 0.05 no more falls and no shorter survival.
+    ({"0.05": (0.9, 0.6), "0.1": (1.0, 0.5)}, {"0.05": (0.9, 0.6), "0.1": (1.0, 0.55)}, "survival", True),
+    ({"0.05": (0.9, 0.6), "0.1": (1.0, 0.5)}, {"0.05": (0.95, 0.7), "0.1": (1.0, 0.55)}, "survival", False),
+    ({"0.05": (0.9, 0.6), "0.1": (1.0, 0.5)}, {"0.05": (0.9, 0.55), "0.1": (1.0, 0.55)}, "survival", False),
+    ({"0.05": (0.9, 0.6), "0.1": (1.0, 0.5)}, {"0.05": (0.8, 0.7), "0.1": (0.9, 0.5)}, "survival", False),  # falls do not count there
+    # Ranked by falls: no more at either level and fewer over both; survival does not count.
+    ({"0.05": (0.1, 0.9), "0.1": (0.5, 0.8)}, {"0.05": (0.1, 0.8), "0.1": (0.4, 0.7)}, "falls", True),
+    ({"0.05": (0.1, 0.9), "0.1": (0.5, 0.8)}, {"0.05": (0.1, 0.9), "0.1": (0.5, 0.9)}, "falls", False),
+    ({"0.05": (0.1, 0.9), "0.1": (0.5, 0.8)}, {"0.05": (0.15, 0.9), "0.1": (0.2, 0.9)}, "falls", False),
+])
+def test_a_re_ranked_law_ships_by_the_rule_of_its_regime(shipped, kept, ranked_by, ships):
+    module = _bench("tuning_check")
+    assert module.passes(_check(shipped, kept), "old", "new", ranked_by) is ships
+
+
+def test_the_shipped_law_is_among_the_candidates_under_its_own_name():
+    from npmp_studio.experts.tuning import CANDIDATES
+
+    module = _bench("tuning_check")
+    records = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}
+    record = records[CLIP]
+    shipped = nominal_weights(DEFAULT_EXPERTS_SUMMARY.parent / "experts", CLIP) or FeedbackConfig()
+    name, candidates = module.shipped_candidates(record)
+    assert candidates[name] == shipped and set(CANDIDATES) <= set(candidates)
+    # --variants: the shipped law first, its one-field changes (a change to what it has already
+    # is no candidate), the default weights beside them for the records; not the other candidates.
+    name, laws = module.variant_candidates(record, {"stance": 300.0, "risk": shipped.risk})
+    assert list(laws)[0] == name and laws[name] == shipped and laws["default"] == CANDIDATES["default"]
+    assert laws[f"{name}_stance300"] == dataclasses.replace(shipped, stance=300.0)
+    assert len(laws) == (2 if shipped == CANDIDATES["default"] else 3)
