@@ -93,14 +93,19 @@ def test_a_splice_built_by_drag_and_drop_runs_in_physics(tab):
     page.get_by_role("button", name="Pause").click()
     wait_for(lambda: not session.playback.playing, "the pause")
     page.get_by_text("Splice", exact=True).click()  # open the folder
-    # Mark 0-20 of the walk from the scrub position with the GUI's buttons.
+    # Mark 0-20 of the walk from the scrub position with the GUI's buttons. Each number is first
+    # set away from the step it is to take, so that the wait sees the click handled: "Start step"
+    # is 0 already, and a click handled only after the seek to step 20 would mark 20-20.
     for step, mark, number in ((0, MARK_START, panel.start), (20, MARK_END, panel.end)):
+        number.value = step + 7
         session.playback.seek(step * session.rollout.dt_s)
         session.tick(0.0)
         page.get_by_role("button", name=mark).click()
         wait_for(lambda: int(number.value) == step, f"{mark} at {step}")
+    session.last_error = None
     page.get_by_role("button", name=ADD_LABEL).click()
-    wait_for(lambda: len(board.palette) == 1, "the palette")
+    wait_for(lambda: len(board.palette) == 1 or session.last_error, "the palette")
+    assert len(board.palette) == 1, session.last_error
     # Two more as the button adds them (each GUI click costs seconds of software WebGL here).
     panel.add_to_palette(WALK, 10, 30)
     panel.add_to_palette(JOG, 0, 15)
