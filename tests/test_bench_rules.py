@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import sys
 
 import pytest
 
@@ -19,6 +20,7 @@ CLIP = "cmu_007_05"
 def _bench(name: str):
     spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # a dataclass's module must be importable by name
     spec.loader.exec_module(module)
     return module
 
@@ -134,3 +136,35 @@ def test_the_shipped_law_is_among_the_candidates_under_its_own_name():
     assert list(laws)[0] == name and laws[name] == shipped and laws["default"] == CANDIDATES["default"]
     assert laws[f"{name}_stance300"] == dataclasses.replace(shipped, stance=300.0)
     assert len(laws) == (2 if shipped == CANDIDATES["default"] else 3)
+
+
+def test_the_phase_adaptive_probe_law_steers_from_the_nominal_step_the_state_matches():
+    """``bench/phase_law.py``'s law: on the nominal's own state of step t + 2 at clock step t it
+    takes step t + 2 (zero deviation: that step's control); with a window of 0 it is the law."""
+    import mujoco
+    import numpy as np
+
+    from npmp_studio.experts.feedback import FeedbackPolicy
+    from npmp_studio.experts.nominal import load_nominal
+    from npmp_studio.humanoid import load_humanoid
+
+    phase_law = _bench("phase_law")
+    states, controls = load_nominal(DEFAULT_EXPERTS_SUMMARY.parent / "experts", CLIP)
+    body = load_humanoid()
+    model, data = body.model, mujoco.MjData(body.model)
+    nq, nv = model.nq, model.nv
+    gains = np.random.default_rng(0).normal(scale=0.01, size=(len(controls), model.nu, 2 * nv + model.na))
+    law = FeedbackPolicy(states[:-1], controls.astype(float), gains)
+    t = 20
+
+    def place(state):
+        data.qpos[:], data.qvel[:], data.act[:] = state[:nq], state[nq : nq + nv], state[nq + nv :]
+
+    place(states[t + 2])
+    log: list[int] = []
+    phased = phase_law.PhasePolicy(law.states, law.controls, law.gains, window=3, log=log)
+    np.testing.assert_allclose(phased.action(model, data, t), np.clip(controls[t + 2], -1, 1), atol=1e-5)
+    assert log == [2]
+    place(states[t] + 0.01)
+    exact = phase_law.PhasePolicy(law.states, law.controls, law.gains, window=0)
+    np.testing.assert_allclose(exact.action(model, data, t), law.action(model, data, t))
