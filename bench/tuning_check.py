@@ -98,10 +98,11 @@ def passes(check: dict, shipped: str, kept: str, ranked_by: str) -> bool:
     return all(n <= o for n, o in falls) and sum(n for n, _ in falls) < sum(o for _, o in falls)
 
 
-def measure(record: dict, rollouts: int, fresh_seed: int, fresh_rollouts: int, variants: dict[str, float] | None = None) -> dict:
+def measure(record: dict, rollouts: int, fresh_seed: int, fresh_rollouts: int, variants: dict[str, float] | None = None,
+            selection_seed: int = TuningConfig.selection_seed) -> dict:
     clip = record["clip"]
     shipped, candidates = variant_candidates(record, variants) if variants else shipped_candidates(record)
-    result = tune_clip(clip, DEFAULT_REFERENCES, NOMINAL_DIR, TuningConfig(rollouts=rollouts), candidates)
+    result = tune_clip(clip, DEFAULT_REFERENCES, NOMINAL_DIR, TuningConfig(rollouts=rollouts, selection_seed=selection_seed), candidates)
     result["shipped"] = shipped
     if result["kept"] != shipped:
         check = fresh_check(clip, {shipped: candidates[shipped], result["kept"]: candidates[result["kept"]]}, fresh_seed, fresh_rollouts)
@@ -116,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shard", default="0/1", help="K/N: every N-th clip from the K-th")
     parser.add_argument("--clips", nargs="+", default=None)
     parser.add_argument("--rollouts", type=int, default=SELECTION_ROLLOUTS, help="selection rollouts per candidate at 0.1")
+    parser.add_argument("--selection-seed", type=int, default=TuningConfig.selection_seed,
+                        help="the first selection seed: one no earlier ranking used, where the shipped law was chosen on the default's")
     parser.add_argument("--fresh-seed", type=int, default=FRESH_SEED)
     parser.add_argument("--fresh-rollouts", type=int, default=FRESH_ROLLOUTS)
     parser.add_argument("--min-fall-rate", type=float, default=MIN_FALL_RATE, help="without --clips: the records' fall rate at 0.1 from which a clip is measured")
@@ -151,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     for clip in clips[shard::shards]:
         if clip in {d["clip"] for d in done}:
             continue
-        done.append(measure(records[clip], args.rollouts, args.fresh_seed, args.fresh_rollouts, variants))
+        done.append(measure(records[clip], args.rollouts, args.fresh_seed, args.fresh_rollouts, variants, args.selection_seed))
         write_json_atomic(args.out, done)
         r = done[-1]
         print(f"{clip}: {r['ranked_by']}, shipped {r['shipped']}, kept {r['kept']}"

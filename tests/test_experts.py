@@ -407,6 +407,11 @@ def test_feedback_tuning_ranks_by_the_time_survived_where_every_candidate_falls(
     # Ranked by falls alone (the rule before), the tie keeps the default.
     by_falls = tune_clip(clip, DEFAULT_REFERENCES, nominals, dataclasses.replace(config, survival_regime=None), candidates)
     assert by_falls["ranked_by"] == "falls" and by_falls["kept"] == "default"
+    # Selection seeds of one's own (seeds no earlier ranking used): the rollouts from that seed.
+    elsewhere = tune_clip(clip, DEFAULT_REFERENCES, nominals, dataclasses.replace(config, selection_seed=50_000), candidates)
+    run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load(clip), policy, controls, states[0], 0.3, 3, seed=50_000)
+    assert elsewhere["selection_seed"] == 50_000
+    assert elsewhere["selection_survival"]["feedback"] == round(run.normalized_length, 4) != by_survival["selection_survival"]["feedback"]
 
 
 def test_the_experts_table_marks_a_law_ranked_by_the_time_survived():

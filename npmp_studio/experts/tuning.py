@@ -78,7 +78,12 @@ tie the earlier (plain, then default) is kept."""
 @dataclasses.dataclass(frozen=True)
 class TuningConfig:
     rollouts: int = 20
-    """Selection rollouts per candidate (seeds from ``SELECTION_SEED``)."""
+    """Selection rollouts per candidate (seeds from ``selection_seed``)."""
+    selection_seed: int = SELECTION_SEED
+    """The first selection seed (the tie-break's follow the selection's). A law kept for having
+    fallen least on some seeds has a fall rate there below its own, so ranking it again against
+    other laws wants seeds no earlier ranking used (docs/RESULTS.md, "Stray falls of the walks
+    measured on 500 rollouts")."""
     reported_rollouts: int = 20
     """Rollouts per noise level on the reported seeds (0, 1, ...): the records' 20."""
     selection_noise: float = 0.1
@@ -115,7 +120,7 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     a, b, _ = sanitise_jacobians(*linearise(body, states[:-1], controls))
     policies = {name: FeedbackPolicy(states[:-1], controls, lqr_gains(body, a, b, weights, states).astype(np.float32).astype(float))
                 for name, weights in candidates.items()}
-    runs = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts, seed=SELECTION_SEED)
+    runs = {name: evaluate(reference, policy, controls, states[0], config.selection_noise, config.rollouts, seed=config.selection_seed)
             for name, policy in policies.items()}
     selection = {name: run.fall_rate for name, run in runs.items()}
     survival = {name: round(run.normalized_length, 4) for name, run in runs.items()}
@@ -129,7 +134,7 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
     tie_break = {}
     if ranked_by == "falls" and config.tie_break_rollouts > 0 and len(tied) > 1:
         tie_break = {name: evaluate(reference, policies[name], controls, states[0], config.selection_noise, config.tie_break_rollouts,
-                                    seed=SELECTION_SEED + config.rollouts).fall_rate for name in tied}
+                                    seed=config.selection_seed + config.rollouts).fall_rate for name in tied}
         fewest = min(tie_break.values())
         tied = [name for name in tied if tie_break[name] == fewest]
     kept = "default" if "default" in tied else tied[0]
@@ -141,8 +146,8 @@ def tune_clip(clip: str, library_path: Path, nominal_dir: Path, config: TuningCo
             reported[name][str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
     return {"clip": clip, "kept": kept, "weights": dataclasses.asdict(candidates[kept]), "selection": selection,
             "selection_survival": survival, "ranked_by": ranked_by, "selection_rollouts": config.rollouts,
-            "selection_seed": SELECTION_SEED, "selection_noise": config.selection_noise, "reported": reported,
-            **({"tie_break": tie_break, "tie_break_seed": SELECTION_SEED + config.rollouts} if tie_break else {}),
+            "selection_seed": config.selection_seed, "selection_noise": config.selection_noise, "reported": reported,
+            **({"tie_break": tie_break, "tie_break_seed": config.selection_seed + config.rollouts} if tie_break else {}),
             "seconds": round(time.perf_counter() - started, 1)}
 
 
@@ -187,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clips", nargs="+", default=None)
     parser.add_argument("--tie-break", type=int, default=0, help="TuningConfig.tie_break_rollouts (0: a tie keeps the default)")
     parser.add_argument("--rollouts", type=int, default=TuningConfig.rollouts, help="selection rollouts per candidate")
+    parser.add_argument("--selection-seed", type=int, default=TuningConfig.selection_seed, help="TuningConfig.selection_seed")
     parser.add_argument("--by-falls-only", action="store_true",
                         help="rank by falls even where every candidate falls nearly always (TuningConfig.survival_regime None)")
     args = parser.parse_args(argv)
@@ -218,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         if clip in finished:
             continue
         result = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, TuningConfig(
-            rollouts=args.rollouts, tie_break_rollouts=args.tie_break, survival_regime=None if args.by_falls_only else TuningConfig.survival_regime))
+            rollouts=args.rollouts, tie_break_rollouts=args.tie_break, selection_seed=args.selection_seed,
+            survival_regime=None if args.by_falls_only else TuningConfig.survival_regime))
         done.append(result)
         falls = {name: result["reported"][name]["0.1"]["fall_rate"] for name in result["reported"]}
         print(f"{clip}: kept {result['kept']} (falls at 0.1 {falls}; {result['seconds']} s)", flush=True)
