@@ -7,8 +7,11 @@
 The nominal goes to ``runs/mpc_horizon/<horizon>[_FIELD=VALUE...]/<clip>.npz`` (not the shipped
 folder), e.g. ``--set swing_clearance=1000 swing_clearance_margin=0.03``. ``--fresh-seed S``
 also runs the shipped expert and the new one (its kept law) on 40 fresh seeds from S at both
-noise levels (added to results that lack it). ``--tie-break N``: the tuning breaks ties on N
-more selection seeds (``TuningConfig.tie_break_rollouts``).
+noise levels (added to results that lack it; ``--fresh-rollouts`` of them). ``--tie-break N``:
+the tuning breaks ties on N more selection seeds (``TuningConfig.tie_break_rollouts``).
+``--rollouts N --selection-seed S``: the tuning's selection on N rollouts from seed S, and the
+shipped law measured on the same ones, which the rule then compares with (rare falls of the walks
+want hundreds of rollouts, on seeds no earlier ranking chose the shipped law on).
 
     python bench/mpc_horizon.py --apply OUT.json [OUT.json ...]
 
@@ -53,10 +56,28 @@ def probe(clip: str, horizon: int, settings: dict, tuning: TuningConfig = Tuning
                           "noise": shipped["noise"], "kept": shipped.get("feedback", {}).get("kept", "default"),
                           "selection_fall_rates": shipped.get("feedback", {}).get("selection_fall_rates")}}
     if run["record"]["normalized_length"] >= 1.0:  # a run that falls is no nominal for the whole clip
-        result["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, nominal_dir, tuning)
-        result["tuning"]["tie_break_rollouts"] = tuning.tie_break_rollouts
+        _tune(result, tuning)
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result
+
+
+def _tune(result: dict, tuning: TuningConfig) -> None:
+    """The new nominal's tuning into ``result``, and, off the default selection seeds, the shipped
+    law's falls on the same seeds."""
+    clip = result["clip"]
+    result["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, Path(result["nominal"]).parent, tuning)
+    result["tuning"]["tie_break_rollouts"] = tuning.tie_break_rollouts
+    result["shipped"].pop("selection_same_seeds", None)
+    if (tuning.rollouts, tuning.selection_seed) != (TuningConfig.rollouts, TuningConfig.selection_seed):
+        policy, states, controls, _ = _law(SHIPPED_NOMINALS, clip, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig())
+        run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load(clip), policy, controls, states[0], tuning.selection_noise,
+                       tuning.rollouts, seed=tuning.selection_seed)
+        result["shipped"]["selection_same_seeds"] = {"seed": tuning.selection_seed, "rollouts": tuning.rollouts, "fall_rate": run.fall_rate}
+
+
+def _tuning_key(tuning: dict) -> tuple:
+    return (tuning.get("tie_break_rollouts", 0), tuning.get("selection_rollouts", TuningConfig.rollouts),
+            tuning.get("selection_seed", TuningConfig.selection_seed))
 
 
 SHIPPED_NOMINALS = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
@@ -71,27 +92,29 @@ def _law(nominal_dir: Path, clip: str, weights: FeedbackConfig):
     return FeedbackPolicy(states[:-1], controls, gains), states, controls, replaced
 
 
-def fresh_comparison(result: dict, seed: int) -> dict:
+def fresh_comparison(result: dict, seed: int, rollouts: int = FRESH_ROLLOUTS) -> dict:
     """The shipped expert and the new nominal's kept law on the same fresh seeds, both noise levels."""
     clip = result["clip"]
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     laws = {"shipped": (SHIPPED_NOMINALS, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig()),
             "new": (Path(result["nominal"]).parent, FeedbackConfig(**result["tuning"]["weights"]))}
-    out: dict = {"seed": seed, "rollouts": FRESH_ROLLOUTS}
+    out: dict = {"seed": seed, "rollouts": rollouts}
     for name, (nominal_dir, weights) in laws.items():
         policy, states, controls, _ = _law(nominal_dir, clip, weights)
-        out[name] = {str(noise): evaluate(reference, policy, controls, states[0], noise, FRESH_ROLLOUTS, seed=seed).fall_rate
+        out[name] = {str(noise): evaluate(reference, policy, controls, states[0], noise, rollouts, seed=seed).fall_rate
                      for noise in NOISE_LEVELS}
     return out
 
 
 def passes(result: dict) -> bool:
     """The rule (fixed before the runs): the new nominal's kept law falls less than the shipped law
-    on the selection seeds and no more on the fresh seeds at either noise level."""
+    on the selection seeds and no more on the fresh seeds at either noise level. The shipped law's
+    selection falls are its record's, or, where the tuning ran on other seeds, its own on those."""
     tuning, fresh = result.get("tuning"), result.get("fresh")
-    if not tuning or not fresh or not result["shipped"].get("selection_fall_rates"):
+    same_seeds = result["shipped"].get("selection_same_seeds")
+    if not tuning or not fresh or not (same_seeds or result["shipped"].get("selection_fall_rates")):
         return False
-    shipped_selection = result["shipped"]["selection_fall_rates"][result["shipped"]["kept"]]
+    shipped_selection = same_seeds["fall_rate"] if same_seeds else result["shipped"]["selection_fall_rates"][result["shipped"]["kept"]]
     return (tuning["selection"][tuning["kept"]] < shipped_selection
             and all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"]))
 
@@ -163,24 +186,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("horizon", type=int)
     parser.add_argument("clips", nargs="+")
     parser.add_argument("--set", dest="settings", type=_setting, nargs="*", default=[], help="ILQRConfig FIELD=VALUE")
-    parser.add_argument("--fresh-seed", type=int, default=None, help="also compare with the shipped expert on 40 fresh seeds from this one")
+    parser.add_argument("--fresh-seed", type=int, default=None, help="also compare with the shipped expert on fresh seeds from this one")
+    parser.add_argument("--fresh-rollouts", type=int, default=FRESH_ROLLOUTS, help="fresh rollouts per noise level")
+    parser.add_argument("--rollouts", type=int, default=TuningConfig.rollouts, help="TuningConfig.rollouts: selection rollouts per candidate")
+    parser.add_argument("--selection-seed", type=int, default=TuningConfig.selection_seed, help="TuningConfig.selection_seed")
     parser.add_argument("--tie-break", type=int, default=0,
                         help="TuningConfig.tie_break_rollouts (a stored tuning made with another is redone, its fresh comparison dropped)")
     args = parser.parse_args(argv)
+    if args.rollouts < 1 or args.fresh_rollouts < 1:
+        parser.error(f"--rollouts and --fresh-rollouts must be >= 1, got {args.rollouts} and {args.fresh_rollouts}")
     settings = dict(args.settings)
     for clip in args.clips:
         done = json.loads(args.out.read_text()) if args.out.is_file() else []
         matching = [d for d in done if d["clip"] == clip and d["horizon"] == args.horizon and d.get("settings", {}) == settings]
-        tuning = TuningConfig(tie_break_rollouts=args.tie_break)
+        tuning = TuningConfig(tie_break_rollouts=args.tie_break, rollouts=args.rollouts, selection_seed=args.selection_seed)
         if not matching:
             matching = [probe(clip, args.horizon, settings, tuning)]
             done.append(matching[0])
-        elif matching[0].get("tuning") and matching[0]["tuning"].get("tie_break_rollouts", 0) != args.tie_break:
-            matching[0]["tuning"] = tune_clip(clip, DEFAULT_REFERENCES, Path(matching[0]["nominal"]).parent, tuning)
-            matching[0]["tuning"]["tie_break_rollouts"] = args.tie_break
+        elif matching[0].get("tuning") and _tuning_key(matching[0]["tuning"]) != (args.tie_break, args.rollouts, args.selection_seed):
+            _tune(matching[0], tuning)
             matching[0].pop("fresh", None)
+        fresh = matching[0].get("fresh")
+        if fresh is not None and (args.fresh_seed, args.fresh_rollouts) != (fresh["seed"], fresh["rollouts"]) and args.fresh_seed is not None:
+            matching[0].pop("fresh")
         if args.fresh_seed is not None and matching[0].get("tuning") and "fresh" not in matching[0]:
-            matching[0]["fresh"] = fresh_comparison(matching[0], args.fresh_seed)
+            matching[0]["fresh"] = fresh_comparison(matching[0], args.fresh_seed, args.fresh_rollouts)
         write_json_atomic(args.out, done)
         print(json.dumps(matching[0]), flush=True)
     return 0

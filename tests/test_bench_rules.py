@@ -168,3 +168,17 @@ def test_the_phase_adaptive_probe_law_steers_from_the_nominal_step_the_state_mat
     place(states[t] + 0.01)
     exact = phase_law.PhasePolicy(law.states, law.controls, law.gains, window=0)
     np.testing.assert_allclose(exact.action(model, data, t), law.action(model, data, t))
+
+
+def test_an_mpc_probe_tuned_on_other_seeds_is_compared_with_the_shipped_law_on_those_seeds():
+    """``bench/mpc_horizon.py``'s rule: selection falls below the shipped law's, on the seeds the
+    tuning ran on where it ran off the default ones; and no more fresh falls at either level."""
+    passes = _bench("mpc_horizon").passes
+    fresh = {"seed": 31000, "rollouts": 500, "shipped": {"0.05": 0.0, "0.1": 0.02}, "new": {"0.05": 0.0, "0.1": 0.01}}
+    record_only = {"kept": "default", "selection_fall_rates": {"default": 0.0}}
+    result = {"tuning": {"kept": "states_x3", "selection": {"states_x3": 0.01}}, "fresh": fresh, "shipped": dict(record_only)}
+    assert not passes(result)  # the record's 0 of 20 selection falls
+    result["shipped"]["selection_same_seeds"] = {"seed": 50000, "rollouts": 300, "fall_rate": 0.02}
+    assert passes(result)
+    result["fresh"] = {**fresh, "new": {"0.05": 0.002, "0.1": 0.0}}
+    assert not passes(result)  # one more fresh fall at 0.05
