@@ -14,7 +14,8 @@ runs):
   0.05 falls no more and survives no less;
 - ranked by falls: on the fresh seeds it falls no more at either level and less over both.
 
-Clips whose shipped law is kept are recorded and left as they are.
+Clips whose shipped law is kept are recorded and left as they are; so is a clip whose shipped
+law ties with the law the tuning keeps (``tied_with_shipped`` names that law).
 
     OPENBLAS_NUM_THREADS=1 python bench/tuning_check.py OUT.json [--shard K/N] [--clips A B ...]   # resumable
     OPENBLAS_NUM_THREADS=1 python bench/tuning_check.py OUT.json --variants stance=300 risk=0.98 --fresh-seed 9300 ...
@@ -98,12 +99,22 @@ def passes(check: dict, shipped: str, kept: str, ranked_by: str) -> bool:
     return all(n <= o for n, o in falls) and sum(n for n, _ in falls) < sum(o for _, o in falls)
 
 
+def keep_shipped_on_a_tie(result: dict, shipped: str, candidates: dict[str, FeedbackConfig]) -> None:
+    """Name the shipped law in a ``tune_clip`` result (``shipped``), and keep it where it ties with
+    the law the tuning kept: a tie is no evidence for a change, and the tuning's own tie rule (the
+    default, else the earliest candidate) would swap laws on a draw."""
+    result["shipped"] = shipped
+    score = result["selection_survival"] if result["ranked_by"] == "survival" else result["selection"]
+    if result["kept"] != shipped and score[result["kept"]] == score[shipped]:
+        result.update(tied_with_shipped=result["kept"], kept=shipped, weights=dataclasses.asdict(candidates[shipped]))
+
+
 def measure(record: dict, rollouts: int, fresh_seed: int, fresh_rollouts: int, variants: dict[str, float] | None = None,
             selection_seed: int = TuningConfig.selection_seed) -> dict:
     clip = record["clip"]
     shipped, candidates = variant_candidates(record, variants) if variants else shipped_candidates(record)
     result = tune_clip(clip, DEFAULT_REFERENCES, NOMINAL_DIR, TuningConfig(rollouts=rollouts, selection_seed=selection_seed), candidates)
-    result["shipped"] = shipped
+    keep_shipped_on_a_tie(result, shipped, candidates)
     if result["kept"] != shipped:
         check = fresh_check(clip, {shipped: candidates[shipped], result["kept"]: candidates[result["kept"]]}, fresh_seed, fresh_rollouts)
         result["fresh_check"] = check

@@ -182,3 +182,22 @@ def test_an_mpc_probe_tuned_on_other_seeds_is_compared_with_the_shipped_law_on_t
     assert passes(result)
     result["fresh"] = {**fresh, "new": {"0.05": 0.002, "0.1": 0.0}}
     assert not passes(result)  # one more fresh fall at 0.05
+
+
+def test_a_re_ranking_that_ties_with_the_shipped_law_keeps_it():
+    from npmp_studio.experts.tuning import CANDIDATES
+
+    module = _bench("tuning_check")
+    tied = {"kept": "default_risk_clear", "ranked_by": "falls", "selection": {"default_risk_clear": 0.01, "default_risk": 0.01},
+            "selection_survival": {"default_risk_clear": 0.99, "default_risk": 0.98}}
+    module.keep_shipped_on_a_tie(tied, "default_risk", CANDIDATES)
+    assert tied["kept"] == "default_risk" and tied["tied_with_shipped"] == "default_risk_clear"
+    assert FeedbackConfig(**tied["weights"]) == CANDIDATES["default_risk"]
+    fewer = {"kept": "default_risk_clear", "ranked_by": "falls", "selection": {"default_risk_clear": 0.01, "default_risk": 0.02},
+             "selection_survival": {"default_risk_clear": 0.99, "default_risk": 0.99}}
+    module.keep_shipped_on_a_tie(fewer, "default_risk", CANDIDATES)
+    assert fewer["kept"] == "default_risk_clear" and "tied_with_shipped" not in fewer
+    by_survival = {"kept": "default_risk_clear", "ranked_by": "survival", "selection": {"default_risk_clear": 1.0, "default_risk": 1.0},
+                   "selection_survival": {"default_risk_clear": 0.6, "default_risk": 0.5}}
+    module.keep_shipped_on_a_tie(by_survival, "default_risk", CANDIDATES)
+    assert by_survival["kept"] == "default_risk_clear"  # the falls tie; the time survived does not
