@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -225,6 +226,8 @@ def experts(
     ray: str | None = None,
     candidates: bool = True,
     replace_kept: bool = False,
+    selection_rollouts: int = 20,
+    selection_seed: int = 1000,
 ) -> int:
     """Tracking experts (iLQR MPC, TVLQR feedback, noise evaluation) for clips of the
     references library; resumable; writes assets/experts.json and assets/experts/<clip>.npz.
@@ -244,12 +247,19 @@ def experts(
         replace_kept: Also rebuild clips whose shipped expert was kept over a newer run of the
             work folder (their records marked ``remeasured`` by ``experts.audit``); without it,
             asking for such a clip is an error.
+        selection_rollouts: Rollouts per noise level on which the MPC settings of a falling clip
+            are compared (stray falls of 1-3% want hundreds).
+        selection_seed: First seed of those rollouts (seeds no earlier choice was made on).
     """
     from npmp_studio.clips.library import ClipLibrary
     from npmp_studio.experts.stage import ExpertConfig, build_experts, kept_over_work_runs
 
     if workers < 1:
         print("npmp-studio experts: --workers must be at least 1", file=sys.stderr)
+        return 2
+    if selection_rollouts < 1 or selection_seed < 0:
+        print(f"npmp-studio experts: --selection-rollouts must be at least 1 and --selection-seed not negative, "
+              f"got {selection_rollouts} and {selection_seed}", file=sys.stderr)
         return 2
     infos = ClipLibrary(library).infos()
     names = list(clip) or [info.name for info in infos if info.category in category]
@@ -265,7 +275,9 @@ def experts(
             if kept:
                 print(f"npmp-studio experts: leaving {', '.join(kept)} as shipped (kept over newer runs; --replace-kept rebuilds them)")
                 names = [name for name in names if name not in kept]
-        config = ExpertConfig() if candidates else ExpertConfig(candidates=())
+        config = ExpertConfig(selection_rollouts=selection_rollouts, selection_seed=selection_seed)
+        if not candidates:
+            config = dataclasses.replace(config, candidates=())
         records = build_experts(library, assets / "experts.json", assets / "experts", work_dir=work_dir, names=names,
                                 config=config, workers=workers, ray_address=ray, replace_kept=replace_kept)
     except RuntimeError as error:

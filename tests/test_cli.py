@@ -96,6 +96,15 @@ def test_references_refuses_bad_settings_before_any_work(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_experts_refuses_bad_selection_settings_before_any_work(tmp_path, capsys):
+    work = tmp_path / "work"
+    assert main(["experts", "--clip", "deepmimic_jog", "--selection-rollouts", "0", "--work-dir", str(work)]) == 2
+    assert "--selection-rollouts must be at least 1 and --selection-seed not negative, got 0 and 1000" in capsys.readouterr().err
+    assert main(["experts", "--clip", "deepmimic_jog", "--selection-seed", "-1", "--work-dir", str(work)]) == 2
+    assert "got 20 and -1" in capsys.readouterr().err
+    assert not work.exists()
+
+
 def test_the_app_refuses_a_bad_optimisation_setting_before_serving():
     from npmp_studio.facade import REPO_ROOT
 

@@ -285,7 +285,11 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     require_data()
     import json
 
-    from npmp_studio.experts.stage import SELECTION_SEED, ExpertConfig, build_experts, load_expert
+    import dataclasses
+
+    from npmp_studio.clips.library import ClipLibrary
+    from npmp_studio.experts.feedback import evaluate
+    from npmp_studio.experts.stage import SELECTION_SEED, ExpertConfig, build_experts, load_expert, load_expert_run
     from npmp_studio.facade import DEFAULT_REFERENCES
 
     tiny = ILQRConfig(horizon=2, iterations_per_step=1)
@@ -323,6 +327,15 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", nominal, work_dir=work,
                   names=["deepmimic_jog"], config=config, progress=False)
     assert (work / "selection" / "deepmimic_jog.json").stat().st_mtime_ns == chosen_at
+    # Other selection seeds and rollouts choose again, on those (the runs themselves are reused).
+    elsewhere = dataclasses.replace(config, selection_rollouts=4, selection_seed=7000)
+    build_experts(DEFAULT_REFERENCES, tmp_path / "experts.json", nominal, work_dir=work,
+                  names=["deepmimic_jog"], config=elsewhere, progress=False)
+    again = json.loads((work / "selection" / "deepmimic_jog.json").read_text())
+    assert (again["seed"], again["rollouts"]) == (7000, 4) and again["key"] != selection["key"]
+    policy = load_expert_run(work, "deepmimic_jog").policy
+    run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load("deepmimic_jog"), policy, policy.controls, policy.states[0], 0.1, 4, seed=7000)
+    assert again["runs"]["main"]["selection"]["0.1"]["fall_rate"] == run.fall_rate
 
 
 def test_feedback_tuning_keeps_the_weights_that_fall_least_and_reports_the_default_as_shipped(tmp_path):

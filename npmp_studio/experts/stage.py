@@ -72,6 +72,12 @@ class ExpertConfig:
     binomial spread at a 15% fall rate is ~2 falls); the first selection without a margin kept
     deepmimic_stealthy_walk's round-2 run for one fall fewer, at a much lower tracking reward
     (0.58 against 0.82)."""
+    selection_rollouts: int | None = None
+    """Selection rollouts per noise level for each run (None: ``rollouts``). The walks' stray
+    falls of 0.5-3% want hundreds to tell runs apart (docs/RESULTS.md)."""
+    selection_seed: int = SELECTION_SEED
+    """First selection seed. Seeds an earlier choice was made on favour what it chose; a new
+    choice among runs that an earlier one picked from wants seeds of its own."""
 
     def for_candidate(self, mpc: ILQRConfig) -> ExpertConfig:
         """This configuration with ``mpc`` as its main MPC settings and no candidates."""
@@ -225,14 +231,14 @@ def _run_dir(work_dir: Path, run_id: str) -> Path:
 def _selection_job(job) -> str:
     """Evaluate every working run of one clip on the selection seeds; keep the one that falls
     least (the main run unless a candidate falls clearly less)."""
-    library_path, name, runs, work_dir, key, margin = job
+    library_path, name, runs, work_dir, key, margin, seed = job
     reference = ClipLibrary(library_path).load(name)
     scores = {}
     for run_id, mpc_settings, rollouts in runs:
         policy = load_expert_run(_run_dir(Path(work_dir), run_id), name).policy
         falls = {}
         for noise in NOISE_LEVELS:
-            result = evaluate(reference, policy, policy.controls, policy.states[0], noise, rollouts, seed=SELECTION_SEED)
+            result = evaluate(reference, policy, policy.controls, policy.states[0], noise, rollouts, seed=seed)
             falls[str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
         scores[run_id] = {"mpc": mpc_settings, "selection": falls}
     falls = {r: round(sum(v["fall_rate"] * rollouts for v in scores[r]["selection"].values())) for r in scores}
@@ -242,7 +248,7 @@ def _selection_job(job) -> str:
     keep_main = MAIN_RUN in scores and falls[best] > falls[MAIN_RUN] - margin
     chosen = MAIN_RUN if keep_main else best
     _atomic_json(Path(work_dir) / "selection" / f"{name}.json",
-                 {"key": key, "chosen": chosen, "runs": scores, "seed": SELECTION_SEED, "margin_falls": margin})
+                 {"key": key, "chosen": chosen, "runs": scores, "seed": seed, "rollouts": runs[0][2], "margin_falls": margin})
     return name
 
 
@@ -289,23 +295,27 @@ def build_experts(
             _run_stages(library_path, trying, run_dir, candidate, workers, progress, ray_address,
                         label=f" (candidate {candidate.mpc_key()})")
     selection_jobs = []
+    selection_rollouts = config.selection_rollouts or config.rollouts
     for name in trying:
         # Only runs that reached the clip's end compete (a truncated nominal falls in no rollout).
         runs, fitted = [], []
         if _record(work_dir, name)["working"]:
-            runs.append((MAIN_RUN, asdict(main.mpc), config.rollouts))
+            runs.append((MAIN_RUN, asdict(main.mpc), selection_rollouts))
             fitted.append(main.feedback_key())
         for run_dir, candidate in candidate_runs:
             if _cache_current(run_dir / "feedback" / f"{name}.npz", candidate.feedback_key()) \
                     and _record(run_dir, name)["working"]:
-                runs.append((candidate.mpc_key(), asdict(candidate.mpc), config.rollouts))
+                runs.append((candidate.mpc_key(), asdict(candidate.mpc), selection_rollouts))
                 fitted.append(candidate.feedback_key())
         if not runs:
             continue  # no working run: the main record is reported, marked not working
-        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [config.rollouts, SELECTION_SEED, config.selection_margin_falls])
+        # (the defaults' key is that of the work folders made before the selection's seeds and
+        # rollouts were settings, so their choices stand)
+        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [selection_rollouts, config.selection_seed, config.selection_margin_falls])
                            .encode()).hexdigest()[:12]
         if _selection_key(work_dir / "selection" / f"{name}.json") != key:
-            selection_jobs.append((str(library_path), name, runs, str(work_dir), key, config.selection_margin_falls))
+            selection_jobs.append((str(library_path), name, runs, str(work_dir), key, config.selection_margin_falls,
+                                   config.selection_seed))
     for name in requested.intersection(done).difference(trying):
         # A clip that no longer falls (its settings changed) keeps its main run.
         (work_dir / "selection" / f"{name}.json").unlink(missing_ok=True)
