@@ -144,10 +144,11 @@ def apply_nominal(result: dict) -> None:
                           "selection_seed": tuning["selection_seed"], "selection_noise": tuning["selection_noise"],
                           "default_noise": tuning["reported"]["default"]}
     # the experts stage's MPC runs (and their selection) are what the replaced nominal came from
+    replaced_run = {**result["shipped"], "mpc_settings": record.get("mpc_settings"), "stage_selection": record.pop("selection", None)}
+    if record.get("nominal"):  # a nominal this probe made before: its record (and what it replaced) stays in the chain
+        replaced_run["nominal"] = record["nominal"]
     record["nominal"] = {"source": "bench/mpc_horizon.py", "mpc": {"horizon": result["horizon"], **result["settings"]},
-                         "replaced": {**result["shipped"], "mpc_settings": record.get("mpc_settings"),
-                                      "stage_selection": record.pop("selection", None)},
-                         "fresh": result["fresh"]}
+                         "replaced": replaced_run, "fresh": result["fresh"]}
     record["mpc_settings"] = dataclasses.asdict(ILQRConfig(horizon=result["horizon"], **result["settings"]))
     atomic_savez(SHIPPED_NOMINALS / f"{clip}.npz", **arrays)
     write_json_atomic(DEFAULT_EXPERTS_SUMMARY, records)

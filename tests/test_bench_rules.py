@@ -201,3 +201,38 @@ def test_a_re_ranking_that_ties_with_the_shipped_law_keeps_it():
                    "selection_survival": {"default_risk_clear": 0.6, "default_risk": 0.5}}
     module.keep_shipped_on_a_tie(by_survival, "default_risk", CANDIDATES)
     assert by_survival["kept"] == "default_risk_clear"  # the falls tie; the time survived does not
+
+
+def test_an_applied_mpc_nominal_keeps_the_records_of_the_nominals_it_replaced(tmp_path, monkeypatch):
+    import shutil
+
+    import numpy as np
+
+    module = _bench("mpc_horizon")
+    clip = "cmu_003_02"  # its shipped nominal is an earlier probe's
+    shipped_nominals = DEFAULT_EXPERTS_SUMMARY.parent / "experts"
+    summary, nominals, new_dir = tmp_path / "experts.json", tmp_path / "experts", tmp_path / "new"
+    nominals.mkdir(), new_dir.mkdir()
+    shutil.copy(DEFAULT_EXPERTS_SUMMARY, summary)
+    shutil.copy(shipped_nominals / f"{clip}.npz", nominals)
+    with np.load(shipped_nominals / f"{clip}.npz") as shipped:  # the "new" run: the shipped one's arrays, a little changed
+        np.savez(new_dir / f"{clip}.npz", states=shipped["states"], controls=(shipped["controls"] * 0.5).astype(np.float16))
+    monkeypatch.setattr(module, "DEFAULT_EXPERTS_SUMMARY", summary)
+    monkeypatch.setattr(module, "SHIPPED_NOMINALS", nominals)
+    before = {r["clip"]: r for r in json.loads(summary.read_text())}
+    kept, weights = before[clip]["feedback"]["kept"], before[clip]["feedback"]["weights"]
+    result = {"clip": clip, "horizon": 16, "settings": {"swing_clearance": 1000.0}, "nominal": str(new_dir / f"{clip}.npz"),
+              "mpc": {"normalized_length": 1.0, "mean_reward": 0.5, "mpc_wall_s": 1.0},
+              "shipped": {"kept": kept, "noise": before[clip]["noise"]},
+              "tuning": {"kept": kept, "weights": weights, "selection": {kept: 0.01}, "selection_seed": 60000, "selection_noise": 0.1,
+                         "reported": {kept: before[clip]["noise"], "default": before[clip]["noise"]}},
+              "fresh": {"seed": 33000, "rollouts": 500, "shipped": {"0.05": 0.0, "0.1": 0.02}, "new": {"0.05": 0.0, "0.1": 0.01}}}
+    module.apply_nominal(result)
+    after = {r["clip"]: r for r in json.loads(summary.read_text())}
+    assert after[clip]["nominal"]["mpc"] == {"horizon": 16, "swing_clearance": 1000.0}
+    assert after[clip]["nominal"]["replaced"]["nominal"] == before[clip]["nominal"]  # the chain, not the last run alone
+    assert after[clip]["mpc_settings"]["swing_clearance"] == 1000.0 and after[clip]["mean_reward"] == 0.5
+    assert {c: r for c, r in after.items() if c != clip} == {c: r for c, r in before.items() if c != clip}
+    with np.load(nominals / f"{clip}.npz") as written:
+        np.testing.assert_array_equal(written["controls"], np.load(new_dir / f"{clip}.npz")["controls"])
+        assert json.loads(str(written["feedback_weights"])) == weights
