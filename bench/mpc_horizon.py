@@ -106,17 +106,27 @@ def fresh_comparison(result: dict, seed: int, rollouts: int = FRESH_ROLLOUTS) ->
     return out
 
 
+MAX_TRACKING_LOSS = 0.10
+"""The most a new nominal's mean reward may fall below the shipped one's (a share of it). The
+falls rule lets through differences of a fall or two in hundreds of rollouts, and an MPC run
+that tracks far worse can pass on those (cmu_007_05: 1.011 -> 0.730 on 1 against 3 falls of
+300); the expert's tracking is a quality the records report and the NPMP learns, so a nominal
+that gives up more than this of it is not taken on falls within noise."""
+
+
 def passes(result: dict) -> bool:
-    """The rule (fixed before the runs): the new nominal's kept law falls less than the shipped law
-    on the selection seeds and no more on the fresh seeds at either noise level. The shipped law's
-    selection falls are its record's, or, where the tuning ran on other seeds, its own on those."""
+    """The rule: the new nominal's kept law falls less than the shipped law on the selection seeds
+    and no more on the fresh seeds at either noise level, and the new nominal tracks its reference
+    at least ``1 - MAX_TRACKING_LOSS`` as well (mean reward). The shipped law's selection falls
+    are its record's, or, where the tuning ran on other seeds, its own on those."""
     tuning, fresh = result.get("tuning"), result.get("fresh")
     same_seeds = result["shipped"].get("selection_same_seeds")
     if not tuning or not fresh or not (same_seeds or result["shipped"].get("selection_fall_rates")):
         return False
     shipped_selection = same_seeds["fall_rate"] if same_seeds else result["shipped"]["selection_fall_rates"][result["shipped"]["kept"]]
     return (tuning["selection"][tuning["kept"]] < shipped_selection
-            and all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"]))
+            and all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"])
+            and result["mpc"]["mean_reward"] >= (1.0 - MAX_TRACKING_LOSS) * result["shipped"]["mean_reward"])
 
 
 def apply_nominal(result: dict) -> None:

@@ -176,9 +176,14 @@ def test_an_mpc_probe_tuned_on_other_seeds_is_compared_with_the_shipped_law_on_t
     passes = _bench("mpc_horizon").passes
     fresh = {"seed": 31000, "rollouts": 500, "shipped": {"0.05": 0.0, "0.1": 0.02}, "new": {"0.05": 0.0, "0.1": 0.01}}
     record_only = {"kept": "default", "selection_fall_rates": {"default": 0.0}}
-    result = {"tuning": {"kept": "states_x3", "selection": {"states_x3": 0.01}}, "fresh": fresh, "shipped": dict(record_only)}
+    result = {"tuning": {"kept": "states_x3", "selection": {"states_x3": 0.01}}, "fresh": fresh,
+              "shipped": {**record_only, "mean_reward": 1.0}, "mpc": {"mean_reward": 0.95}}
     assert not passes(result)  # the record's 0 of 20 selection falls
     result["shipped"]["selection_same_seeds"] = {"seed": 50000, "rollouts": 300, "fall_rate": 0.02}
+    assert passes(result)
+    result["mpc"]["mean_reward"] = 0.89
+    assert not passes(result)  # tracks more than 10% worse than the shipped nominal
+    result["mpc"]["mean_reward"] = 1.2
     assert passes(result)
     result["fresh"] = {**fresh, "new": {"0.05": 0.002, "0.1": 0.0}}
     assert not passes(result)  # one more fresh fall at 0.05
