@@ -17,7 +17,8 @@ want hundreds of rollouts, on seeds no earlier ranking chose the shipped law on)
 
 writes each new nominal that passes the rule into the shipped experts: its kept law fell less
 than the shipped law on the selection seeds, and no more on the fresh seeds at either noise
-level. Its record then has the new run's tracking numbers, the kept law's falls on the reported
+level (where the shipped law falls nearly always, it survived longer there and no less on the fresh
+seeds: ``SURVIVAL_REGIME``). Its record then has the new run's tracking numbers, the kept law's falls on the reported
 seeds, its open loop measured again, ``feedback`` as the tuning writes it and ``nominal`` (the
 MPC settings the run used).
 """
@@ -72,7 +73,24 @@ def _tune(result: dict, tuning: TuningConfig) -> None:
         policy, states, controls, _ = _law(SHIPPED_NOMINALS, clip, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig())
         run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load(clip), policy, controls, states[0], tuning.selection_noise,
                        tuning.rollouts, seed=tuning.selection_seed)
-        result["shipped"]["selection_same_seeds"] = {"seed": tuning.selection_seed, "rollouts": tuning.rollouts, "fall_rate": run.fall_rate}
+        result["shipped"]["selection_same_seeds"] = {"seed": tuning.selection_seed, "rollouts": tuning.rollouts, "fall_rate": run.fall_rate,
+                                                     "survival": round(run.normalized_length, 4)}
+
+
+def _shipped_survival(result: dict, tuning: TuningConfig) -> None:
+    """The shipped law's mean share of the clip survived on the selection seeds, for a result
+    tuned before the survival rule recorded it (its falls there are kept as measured)."""
+    same_seeds = result["shipped"].get("selection_same_seeds")
+    if not same_seeds or "survival" in same_seeds:
+        return
+    clip = result["clip"]
+    policy, states, controls, _ = _law(SHIPPED_NOMINALS, clip, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig())
+    run = evaluate(ClipLibrary(DEFAULT_REFERENCES).load(clip), policy, controls, states[0], tuning.selection_noise,
+                   same_seeds["rollouts"], seed=same_seeds["seed"])
+    if abs(run.fall_rate - same_seeds["fall_rate"]) > 1e-9:
+        raise RuntimeError(f"{clip}: the shipped law now falls in {run.fall_rate:.3f} of the selection rollouts, "
+                           f"the result says {same_seeds['fall_rate']:.3f}: the shipped expert changed since this run")
+    same_seeds["survival"] = round(run.normalized_length, 4)
 
 
 def _tuning_key(tuning: dict) -> tuple:
@@ -98,11 +116,12 @@ def fresh_comparison(result: dict, seed: int, rollouts: int = FRESH_ROLLOUTS) ->
     reference = ClipLibrary(DEFAULT_REFERENCES).load(clip)
     laws = {"shipped": (SHIPPED_NOMINALS, nominal_weights(SHIPPED_NOMINALS, clip) or FeedbackConfig()),
             "new": (Path(result["nominal"]).parent, FeedbackConfig(**result["tuning"]["weights"]))}
-    out: dict = {"seed": seed, "rollouts": rollouts}
+    out: dict = {"seed": seed, "rollouts": rollouts, "survival": {}}
     for name, (nominal_dir, weights) in laws.items():
         policy, states, controls, _ = _law(nominal_dir, clip, weights)
-        out[name] = {str(noise): evaluate(reference, policy, controls, states[0], noise, rollouts, seed=seed).fall_rate
-                     for noise in NOISE_LEVELS}
+        runs = {str(noise): evaluate(reference, policy, controls, states[0], noise, rollouts, seed=seed) for noise in NOISE_LEVELS}
+        out[name] = {level: run.fall_rate for level, run in runs.items()}
+        out["survival"][name] = {level: round(run.normalized_length, 4) for level, run in runs.items()}
     return out
 
 
@@ -114,19 +133,38 @@ that tracks far worse can pass on those (cmu_007_05: 1.011 -> 0.730 on 1 against
 that gives up more than this of it is not taken on falls within noise."""
 
 
+SURVIVAL_REGIME = TuningConfig.survival_regime
+"""Where the shipped law falls in at least this share of the selection rollouts, the rule ranks
+on the time survived, not on falls (as the tuning does among its candidates): there both laws
+fall in (nearly) every rollout, the counts tie within a fall or two of 60, and a law that holds
+the body up longer gives the datasets more of the clip. Fixed before the runs it first judged
+(docs/RESULTS.md, "A survival rule for the experts that always fall")."""
+
+
 def passes(result: dict) -> bool:
     """The rule: the new nominal's kept law falls less than the shipped law on the selection seeds
     and no more on the fresh seeds at either noise level, and the new nominal tracks its reference
     at least ``1 - MAX_TRACKING_LOSS`` as well (mean reward). The shipped law's selection falls
-    are its record's, or, where the tuning ran on other seeds, its own on those."""
+    are its record's, or, where the tuning ran on other seeds, its own on those.
+
+    Where the shipped law falls in ``SURVIVAL_REGIME`` or more of the selection rollouts (off the
+    default seeds, so that both laws were measured on the same ones), "falls less on the selection
+    seeds" becomes "survives a longer share of the clip there", and on the fresh seeds the new law
+    must, at each level, both fall no more and survive no less."""
     tuning, fresh = result.get("tuning"), result.get("fresh")
     same_seeds = result["shipped"].get("selection_same_seeds")
     if not tuning or not fresh or not (same_seeds or result["shipped"].get("selection_fall_rates")):
         return False
     shipped_selection = same_seeds["fall_rate"] if same_seeds else result["shipped"]["selection_fall_rates"][result["shipped"]["kept"]]
-    return (tuning["selection"][tuning["kept"]] < shipped_selection
-            and all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"])
-            and result["mpc"]["mean_reward"] >= (1.0 - MAX_TRACKING_LOSS) * result["shipped"]["mean_reward"])
+    tracks = result["mpc"]["mean_reward"] >= (1.0 - MAX_TRACKING_LOSS) * result["shipped"]["mean_reward"]
+    falls_no_more = all(fresh["new"][level] <= fresh["shipped"][level] for level in fresh["new"])
+    if same_seeds and SURVIVAL_REGIME is not None and shipped_selection >= SURVIVAL_REGIME:
+        survival = fresh.get("survival")
+        if "survival" not in same_seeds or not survival:
+            return False  # measured before the survival rule: not judged on falls that tie
+        return (tuning["selection_survival"][tuning["kept"]] > same_seeds["survival"] and falls_no_more
+                and all(survival["new"][level] >= survival["shipped"][level] for level in survival["new"]) and tracks)
+    return tuning["selection"][tuning["kept"]] < shipped_selection and falls_no_more and tracks
 
 
 def apply_nominal(result: dict) -> None:
@@ -217,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         elif matching[0].get("tuning") and _tuning_key(matching[0]["tuning"]) != (args.tie_break, args.rollouts, args.selection_seed):
             _tune(matching[0], tuning)
             matching[0].pop("fresh", None)
+        if matching[0].get("tuning"):
+            _shipped_survival(matching[0], tuning)
         fresh = matching[0].get("fresh")
         if fresh is not None and (args.fresh_seed, args.fresh_rollouts) != (fresh["seed"], fresh["rollouts"]) and args.fresh_seed is not None:
             matching[0].pop("fresh")

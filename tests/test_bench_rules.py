@@ -189,6 +189,39 @@ def test_an_mpc_probe_tuned_on_other_seeds_is_compared_with_the_shipped_law_on_t
     assert not passes(result)  # one more fresh fall at 0.05
 
 
+def test_where_the_shipped_law_always_falls_an_mpc_probe_is_judged_on_the_time_survived():
+    """``bench/mpc_horizon.py``'s survival rule: with the shipped law falling in 90% or more of the
+    selection rollouts, a new law passes on a longer share of the clip survived there, and on the
+    fresh seeds no more falls and no shorter survival at either level; a result measured before
+    the rule recorded survival is not judged on its tying falls."""
+    passes = _bench("mpc_horizon").passes
+    fresh = {"seed": 34000, "rollouts": 100, "shipped": {"0.05": 0.9, "0.1": 1.0}, "new": {"0.05": 0.9, "0.1": 1.0},
+             "survival": {"shipped": {"0.05": 0.60, "0.1": 0.40}, "new": {"0.05": 0.62, "0.1": 0.45}}}
+    result = {"tuning": {"kept": "default_risk", "selection": {"default_risk": 1.0}, "selection_survival": {"default_risk": 0.47}},
+              "fresh": fresh, "mpc": {"mean_reward": 0.6},
+              "shipped": {"kept": "default", "mean_reward": 0.6,
+                          "selection_same_seeds": {"seed": 60000, "rollouts": 60, "fall_rate": 1.0, "survival": 0.41}}}
+    assert passes(result)  # the falls tie at 60 of 60; it survives longer
+    result["tuning"]["selection"]["default_risk"] = 0.95
+    assert passes(result)
+    result["shipped"]["selection_same_seeds"]["survival"] = 0.47
+    assert not passes(result)  # a tie on the time survived
+    result["shipped"]["selection_same_seeds"]["survival"] = 0.41
+    fresh["survival"]["new"]["0.05"] = 0.59
+    assert not passes(result)  # shorter at 0.05 on the fresh seeds
+    fresh["survival"]["new"]["0.05"] = 0.62
+    fresh["new"]["0.05"] = 0.91
+    assert not passes(result)  # one more fresh fall at 0.05
+    fresh["new"]["0.05"] = 0.9
+    result["mpc"]["mean_reward"] = 0.5
+    assert not passes(result)  # the tracking guard still holds
+    result["mpc"]["mean_reward"] = 0.6
+    del result["shipped"]["selection_same_seeds"]["survival"]
+    assert not passes(result)  # measured before the rule: the tying falls decide nothing
+    result["shipped"]["selection_same_seeds"].update(fall_rate=0.85, survival=0.41)
+    assert not passes(result)  # below the regime the falls rule holds: 0.95 is no fewer falls than 0.85
+
+
 def test_a_re_ranking_that_ties_with_the_shipped_law_keeps_it():
     from npmp_studio.experts.tuning import CANDIDATES
 
