@@ -281,6 +281,33 @@ def test_expert_stage_writes_records_and_nominals_and_resumes(tmp_path):
     assert (work / "feedback" / "deepmimic_jog.npz").stat().st_mtime_ns != fitted
 
 
+def test_where_every_mpc_run_falls_the_stage_keeps_the_one_that_survives_clearly_longer():
+    """The stage's choice among MPC settings: by falls (with its margin), but where every run falls
+    in 90% or more of the selection rollouts at noise 0.1, by the mean share of the clip survived
+    over both levels, the main run unless a candidate survives ``selection_margin_survival`` longer."""
+    from npmp_studio.experts.stage import ExpertConfig, choose_run
+
+    def run(falls, survival, reward=0.5):
+        return {"selection": {level: {"fall_rate": f, "mean_reward": reward, "survival": s}
+                              for level, f, s in zip(("0.05", "0.1"), falls, survival)}}
+
+    config = ExpertConfig()
+    margins = (config.selection_margin_falls, config.selection_survival_regime, config.selection_margin_survival)
+    # Both fall nearly always: the falls (39 against 40 of 40) say nothing; the time survived does.
+    scores = {"main": run((1.0, 1.0), (0.40, 0.30)), "other": run((0.95, 1.0), (0.50, 0.40))}
+    assert choose_run(scores, 20, *margins) == ("other", "survival")
+    scores["other"] = run((0.95, 1.0), (0.42, 0.31))  # 0.015 longer: within the margin
+    assert choose_run(scores, 20, *margins) == ("main", "survival")
+    scores["other"] = run((0.0, 0.85), (1.0, 0.5))  # one run below the regime: by falls
+    assert choose_run(scores, 20, *margins) == ("other", "falls")
+    scores["other"] = run((0.95, 0.95), (0.9, 0.9))
+    assert choose_run(scores, 20, margins[0], None) == ("main", "falls")  # the regime off: 2 falls fewer of 40, within the margin of 3
+    # Selections recorded before survival was: by falls.
+    old = {name: {"selection": {level: {k: v for k, v in value.items() if k != "survival"} for level, value in r["selection"].items()}}
+           for name, r in {"main": run((1.0, 1.0), (0.4, 0.3)), "other": run((0.5, 0.9), (0.9, 0.6))}.items()}
+    assert choose_run(old, 20, *margins) == ("other", "falls")
+
+
 def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(tmp_path):
     require_data()
     import json
@@ -304,7 +331,12 @@ def test_expert_stage_keeps_the_mpc_settings_that_fall_least_on_selection_seeds(
     assert selection["seed"] == SELECTION_SEED and set(selection["runs"]) == {"main", candidate_key}
     falls = {run: round(sum(3 * level["fall_rate"] for level in value["selection"].values())) for run, value in selection["runs"].items()}
     margin = config.selection_margin_falls
-    if selection["chosen"] == "main":  # no candidate fell clearly less
+    assert selection["ranked_by"] == ("survival" if min(v["selection"]["0.1"]["fall_rate"] for v in selection["runs"].values())
+                                      >= config.selection_survival_regime else "falls") == record["selection"]["ranked_by"]
+    if selection["ranked_by"] == "survival":
+        survival = {run: np.mean([level["survival"] for level in value["selection"].values()]) for run, value in selection["runs"].items()}
+        assert selection["chosen"] == "main" or survival[selection["chosen"]] >= survival["main"] + config.selection_margin_survival
+    elif selection["chosen"] == "main":  # no candidate fell clearly less
         assert all(f > falls["main"] - margin for f in falls.values())
     else:
         assert falls[selection["chosen"]] == min(falls.values()) <= falls["main"] - margin

@@ -72,6 +72,17 @@ class ExpertConfig:
     binomial spread at a 15% fall rate is ~2 falls); the first selection without a margin kept
     deepmimic_stealthy_walk's round-2 run for one fall fewer, at a much lower tracking reward
     (0.58 against 0.82)."""
+    selection_survival_regime: float | None = 0.9
+    """Where every competing run falls in at least this share of the selection rollouts at the
+    highest noise level, they are ranked by the mean share of the clip their selection rollouts
+    survive (both levels), not by falls: there the falls tie within a rollout or two, and a run
+    that holds the body up longer gives the datasets more of the clip (as ``TuningConfig.
+    survival_regime`` ranks laws, and ``bench/mpc_horizon.py`` nominals). None: by falls only."""
+    selection_margin_survival: float = 0.03
+    """In that regime a candidate replaces the main run only if it survives at least this much
+    longer (a share of the clip, the mean over both levels), about the largest standard error of
+    that mean over 20 rollouts a level measured on four always-falling clips' shipped laws
+    (0.007-0.032; docs/RESULTS.md, "A survival rule for the experts that always fall")."""
     selection_rollouts: int | None = None
     """Selection rollouts per noise level for each run (None: ``rollouts``). The walks' stray
     falls of 0.5-3% want hundreds to tell runs apart (docs/RESULTS.md)."""
@@ -231,7 +242,7 @@ def _run_dir(work_dir: Path, run_id: str) -> Path:
 def _selection_job(job) -> str:
     """Evaluate every working run of one clip on the selection seeds; keep the one that falls
     least (the main run unless a candidate falls clearly less)."""
-    library_path, name, runs, work_dir, key, margin, seed = job
+    library_path, name, runs, work_dir, key, margins, seed = job
     reference = ClipLibrary(library_path).load(name)
     scores = {}
     for run_id, mpc_settings, rollouts in runs:
@@ -239,17 +250,38 @@ def _selection_job(job) -> str:
         falls = {}
         for noise in NOISE_LEVELS:
             result = evaluate(reference, policy, policy.controls, policy.states[0], noise, rollouts, seed=seed)
-            falls[str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4)}
+            falls[str(noise)] = {"fall_rate": result.fall_rate, "mean_reward": round(result.mean_reward, 4),
+                                 "survival": round(result.normalized_length, 4)}
         scores[run_id] = {"mpc": mpc_settings, "selection": falls}
-    falls = {r: round(sum(v["fall_rate"] * rollouts for v in scores[r]["selection"].values())) for r in scores}
-    # The fewest falls over both noise levels, then the higher reward at the lower noise; the
-    # main settings unless a candidate falls clearly less (``margin`` fewer falls).
-    best = min(scores, key=lambda r: (falls[r], -scores[r]["selection"][str(NOISE_LEVELS[0])]["mean_reward"]))
-    keep_main = MAIN_RUN in scores and falls[best] > falls[MAIN_RUN] - margin
-    chosen = MAIN_RUN if keep_main else best
+    chosen, ranked_by = choose_run(scores, runs[0][2], *margins)
     _atomic_json(Path(work_dir) / "selection" / f"{name}.json",
-                 {"key": key, "chosen": chosen, "runs": scores, "seed": seed, "rollouts": runs[0][2], "margin_falls": margin})
+                 {"key": key, "chosen": chosen, "ranked_by": ranked_by, "runs": scores, "seed": seed, "rollouts": runs[0][2],
+                  "margin_falls": margins[0], "survival_regime": margins[1], "margin_survival": margins[2]})
     return name
+
+
+def choose_run(scores: dict, rollouts: int, margin_falls: int, survival_regime: float | None = None,
+               margin_survival: float = 0.0) -> tuple[str, str]:
+    """The run a clip keeps, from each run's selection numbers per noise level (``scores[run]
+    ["selection"][level]``: fall_rate, mean_reward, survival), and how they were ranked.
+
+    By falls: the fewest over both noise levels, then the higher reward at the lower noise; the
+    main settings unless a candidate falls clearly less (``margin_falls`` fewer falls). Where
+    every run falls in ``survival_regime`` or more of the rollouts at the highest noise level: the
+    longest mean survival over both levels, the main settings unless a candidate survives
+    ``margin_survival`` longer."""
+    top = str(NOISE_LEVELS[-1])
+    by_survival = (survival_regime is not None and all("survival" in v["selection"][top] for v in scores.values())
+                   and min(v["selection"][top]["fall_rate"] for v in scores.values()) >= survival_regime)
+    if by_survival:
+        survival = {r: float(np.mean([level["survival"] for level in v["selection"].values()])) for r, v in scores.items()}
+        best = max(scores, key=lambda r: survival[r])
+        keep_main = MAIN_RUN in scores and survival[best] < survival[MAIN_RUN] + margin_survival
+        return (MAIN_RUN if keep_main else best), "survival"
+    falls = {r: round(sum(v["fall_rate"] * rollouts for v in scores[r]["selection"].values())) for r in scores}
+    best = min(scores, key=lambda r: (falls[r], -scores[r]["selection"][str(NOISE_LEVELS[0])]["mean_reward"]))
+    keep_main = MAIN_RUN in scores and falls[best] > falls[MAIN_RUN] - margin_falls
+    return (MAIN_RUN if keep_main else best), "falls"
 
 
 def _atomic_json(path: Path, value) -> None:
@@ -311,11 +343,14 @@ def build_experts(
             continue  # no working run: the main record is reported, marked not working
         # (the defaults' key is that of the work folders made before the selection's seeds and
         # rollouts were settings, so their choices stand)
-        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [selection_rollouts, config.selection_seed, config.selection_margin_falls])
-                           .encode()).hexdigest()[:12]
+        # (the survival regime joined the key when it came in: choices made without it are made again)
+        survival = [] if config.selection_survival_regime is None else [["survival", config.selection_survival_regime,
+                                                                          config.selection_margin_survival]]
+        key = hashlib.sha1(json.dumps([r[0] for r in runs] + fitted + [selection_rollouts, config.selection_seed, config.selection_margin_falls]
+                                      + survival).encode()).hexdigest()[:12]
         if _selection_key(work_dir / "selection" / f"{name}.json") != key:
-            selection_jobs.append((str(library_path), name, runs, str(work_dir), key, config.selection_margin_falls,
-                                   config.selection_seed))
+            margins = (config.selection_margin_falls, config.selection_survival_regime, config.selection_margin_survival)
+            selection_jobs.append((str(library_path), name, runs, str(work_dir), key, margins, config.selection_seed))
     for name in requested.intersection(done).difference(trying):
         # A clip that no longer falls (its settings changed) keeps its main run.
         (work_dir / "selection" / f"{name}.json").unlink(missing_ok=True)
@@ -337,7 +372,7 @@ def build_experts(
             # selection seeds (the record's own numbers are the kept run's reported seeds).
             record["mpc_settings"] = selection["runs"][selection["chosen"]]["mpc"]
             record["selection"] = {"kept": selection["chosen"], "seed": selection["seed"],
-                                   "runs": selection["runs"]}
+                                   "ranked_by": selection.get("ranked_by", "falls"), "runs": selection["runs"]}
         records.append(record)
         with np.load(run_dir / f"{name}.npz") as mpc:
             atomic_savez(Path(nominal_dir) / f"{name}.npz", states=mpc["states"].astype(np.float32),
