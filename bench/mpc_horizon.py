@@ -5,7 +5,8 @@
     OPENBLAS_NUM_THREADS=1 python bench/mpc_horizon.py OUT.json HORIZON CLIP [CLIP ...] [--set FIELD=VALUE ...]   # resumable
 
 The nominal goes to ``runs/mpc_horizon/<horizon>[_FIELD=VALUE...]/<clip>.npz`` (not the shipped
-folder), e.g. ``--set swing_clearance=1000 swing_clearance_margin=0.03``. ``--fresh-seed S``
+folder; the MPC's record beside it, ``<clip>.mpc.json``, so that a probe killed after its MPC run
+starts again at the tuning), e.g. ``--set swing_clearance=1000 swing_clearance_margin=0.03``. ``--fresh-seed S``
 also runs the shipped expert and the new one (its kept law) on 40 fresh seeds from S at both
 noise levels (added to results that lack it; ``--fresh-rollouts`` of them). ``--tie-break N``:
 the tuning breaks ties on N more selection seeds (``TuningConfig.tie_break_rollouts``).
@@ -45,18 +46,37 @@ from npmp_studio.humanoid import load_humanoid
 from npmp_studio.facade import DEFAULT_EXPERTS_SUMMARY, DEFAULT_REFERENCES, REPO_ROOT
 
 
-def probe(clip: str, horizon: int, settings: dict, tuning: TuningConfig = TuningConfig()) -> dict:
+PROBE_NOMINALS = REPO_ROOT / "runs" / "mpc_horizon"
+"""Where the probe's nominals go (not shipped), a folder per horizon and settings."""
+
+
+def _mpc_run(clip: str, horizon: int, settings: dict) -> tuple[Path, dict, float]:
+    """The probe's MPC run of a clip: its nominal's path, its record and the MPC's seconds. The
+    run is the expensive part (10-20 min on the long clips), so its record is kept beside the
+    nominal and a probe stopped after it (in the tuning) starts again from the saved run."""
+    nominal_dir = PROBE_NOMINALS / _tag(horizon, settings)
+    nominal, saved = nominal_dir / f"{clip}.npz", nominal_dir / f"{clip}.mpc.json"
+    if nominal.is_file() and saved.is_file():
+        run = json.loads(saved.read_text())
+        if run.get("horizon") == horizon and run.get("settings") == settings:
+            return nominal, run["record"], run["mpc_seconds"]
     started = time.perf_counter()
     run = mpc_for_clip(DEFAULT_REFERENCES, clip, ExpertConfig(mpc=ILQRConfig(horizon=horizon, **settings), candidates=()))
-    nominal_dir = REPO_ROOT / "runs" / "mpc_horizon" / _tag(horizon, settings)
-    atomic_savez(nominal_dir / f"{clip}.npz", states=run["states"].astype(np.float32), controls=run["controls"].astype(np.float16))
-    mpc_seconds = time.perf_counter() - started
+    atomic_savez(nominal, states=run["states"].astype(np.float32), controls=run["controls"].astype(np.float16))
+    mpc_seconds = round(time.perf_counter() - started, 1)
+    write_json_atomic(saved, {"horizon": horizon, "settings": settings, "record": run["record"], "mpc_seconds": mpc_seconds})
+    return nominal, run["record"], mpc_seconds
+
+
+def probe(clip: str, horizon: int, settings: dict, tuning: TuningConfig = TuningConfig()) -> dict:
+    started = time.perf_counter()
+    nominal, mpc_record, mpc_seconds = _mpc_run(clip, horizon, settings)
     shipped = {r["clip"]: r for r in json.loads(DEFAULT_EXPERTS_SUMMARY.read_text())}[clip]
-    result = {"clip": clip, "horizon": horizon, "settings": settings, "nominal": str(nominal_dir / f"{clip}.npz"), "mpc": run["record"], "mpc_seconds": round(mpc_seconds, 1),
+    result = {"clip": clip, "horizon": horizon, "settings": settings, "nominal": str(nominal), "mpc": mpc_record, "mpc_seconds": mpc_seconds,
               "shipped": {"normalized_length": shipped["normalized_length"], "mean_reward": shipped["mean_reward"],
                           "noise": shipped["noise"], "kept": shipped.get("feedback", {}).get("kept", "default"),
                           "selection_fall_rates": shipped.get("feedback", {}).get("selection_fall_rates")}}
-    if run["record"]["normalized_length"] >= 1.0:  # a run that falls is no nominal for the whole clip
+    if mpc_record["normalized_length"] >= 1.0:  # a run that falls is no nominal for the whole clip
         _tune(result, tuning)
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result

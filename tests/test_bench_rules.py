@@ -274,3 +274,28 @@ def test_an_applied_mpc_nominal_keeps_the_records_of_the_nominals_it_replaced(tm
     with np.load(nominals / f"{clip}.npz") as written:
         np.testing.assert_array_equal(written["controls"], np.load(new_dir / f"{clip}.npz")["controls"])
         assert json.loads(str(written["feedback_weights"])) == weights
+
+
+def test_an_mpc_probe_stopped_after_its_mpc_run_starts_again_from_the_saved_run(tmp_path, monkeypatch):
+    """``bench/mpc_horizon.py``: the MPC run (10-20 min a clip) is saved with its record, so a
+    probe killed in its tuning does not run the MPC again; other settings are another run."""
+    import numpy as np
+
+    module = _bench("mpc_horizon")
+    calls = []
+
+    def fake_mpc(library, clip, config):
+        calls.append(config.mpc.horizon)
+        return {"record": {"clip": clip, "normalized_length": 0.5, "mean_reward": 0.4, "mpc_wall_s": 1.0},
+                "states": np.zeros((3, 4)), "controls": np.full((2, 2), 0.25)}
+
+    monkeypatch.setattr(module, "PROBE_NOMINALS", tmp_path)
+    monkeypatch.setattr(module, "mpc_for_clip", fake_mpc)
+    first = module.probe(CLIP, 24, {"iterations_per_step": 3})
+    again = module.probe(CLIP, 24, {"iterations_per_step": 3})
+    assert calls == [24] and again["mpc"] == first["mpc"] and again["nominal"] == first["nominal"]
+    assert "tuning" not in again  # a run that fell is not tuned, saved or not
+    module.probe(CLIP, 24, {"iterations_per_step": 4})
+    assert calls == [24, 24]
+    with np.load(first["nominal"]) as nominal:
+        np.testing.assert_array_equal(nominal["controls"], np.full((2, 2), 0.25))
