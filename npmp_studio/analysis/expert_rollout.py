@@ -19,9 +19,13 @@ import mujoco
 import numpy as np
 
 from npmp_studio.clips.trajectory import ReferenceTrajectory
-from npmp_studio.experts.nominal import find_expert, has_expert, nominal_path  # noqa: F401 (the analysis façade's names)
+from npmp_studio.experts.nominal import find_expert, has_expert, nominal_path
 from npmp_studio.experts.stage import Expert
 from npmp_studio.sim import ReferenceFeatures, TrackingEnv
+
+# find_expert, has_expert and nominal_path are re-exported: the analysis and app layers reach the
+# experts stage through this module only.
+__all__ = ["ExpertRun", "find_expert", "has_expert", "nominal_path", "simulate_expert"]
 
 
 @dataclass(frozen=True)
